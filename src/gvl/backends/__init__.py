@@ -1,0 +1,61 @@
+"""Backends by name: one place turns `--model gemini-2.5-flash` into a transport.
+
+Each family lives in its own module and is imported only when used, so a user without
+the Gemini SDK can still run OpenAI-compatible models.
+"""
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+from gvl.errors import InputError
+from gvl.types import Backend
+
+FAMILIES: dict[str, str] = {
+    "openai": "gvl.backends.openai:OpenAIBackend",
+    "gemini": "gvl.backends.gemini:GeminiBackend",
+    "anthropic": "gvl.backends.anthropic:AnthropicBackend",
+    "transformers": "gvl.backends.transformers:TransformersBackend",
+}
+
+_OPENAI_PREFIXES = ("gpt-", "chatgpt-", "o1", "o3", "o4")
+
+
+def resolve(model: str, backend: str | None = None) -> tuple[str, str]:
+    """(family, model name) for a model string; an explicit `backend` wins.
+
+    `family:name` names the family outright; otherwise the name's shape decides:
+    gemini-*, claude-*, gpt-*/o-series, and hub ids or local paths for transformers.
+    """
+    family, _, rest = model.partition(":")
+    if rest and family in FAMILIES:
+        model = rest
+        backend = backend or family
+    if backend:
+        if backend not in FAMILIES:
+            raise InputError(f"unknown backend {backend!r}; known: {', '.join(FAMILIES)}")
+        return backend, model
+    lower = model.lower()
+    if lower.startswith(("gemini", "models/gemini")):
+        return "gemini", model
+    if lower.startswith("claude"):
+        return "anthropic", model
+    if lower.startswith(_OPENAI_PREFIXES):
+        return "openai", model
+    if "/" in model or Path(model).exists():
+        return "transformers", model
+    raise InputError(
+        f"cannot tell which backend serves model {model!r}; "
+        f"name it as FAMILY:MODEL or pass --backend ({', '.join(FAMILIES)})"
+    )
+
+
+def backend_class(family: str) -> type:
+    module, _, name = FAMILIES[family].partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def make_backend(model: str, backend: str | None = None, **options: Any) -> Backend:
+    family, name = resolve(model, backend)
+    return backend_class(family)(name, **options)

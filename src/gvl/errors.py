@@ -1,0 +1,44 @@
+"""Errors every backend maps its API's failures onto, so retry logic is written once."""
+from __future__ import annotations
+
+
+class GVLError(Exception):
+    """Base of gvl's own errors."""
+
+
+class InputError(GVLError):
+    """Bad input: a file that is missing, unreadable or not what it claims; the message names it."""
+
+
+class BackendError(GVLError):
+    """A request failed; `outcome` is the attempt outcome recorded for it."""
+
+    outcome = "error"
+
+
+class TransientError(BackendError):
+    """Worth retrying: the same request may succeed later."""
+
+    def __init__(self, message: str, retry_after: float | None = None):
+        super().__init__(message)
+        self.retry_after = retry_after
+
+
+class RateLimitError(TransientError):
+    outcome = "rate_limited"
+
+
+class ServerError(TransientError):
+    outcome = "server_error"
+
+
+class RequestTimeout(TransientError):
+    outcome = "timeout"
+
+
+class ConnectionFailure(TransientError):
+    outcome = "connection_error"
+
+
+class PermanentError(BackendError):
+    """Retrying will not help (bad request, bad credentials, unknown model)."""
