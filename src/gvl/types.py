@@ -170,6 +170,8 @@ class Prediction:
 
     `values` are progress in [0, 1], NaN where the model gave no value for a frame (never
     filled in); `frame_indices` are the frames' indices in the original episode.
+    With several shuffled queries per trajectory (an ensemble), `values` combine them,
+    `uncertainty` is their per-frame spread and `voc_samples` the VOC of each query.
     """
 
     trajectory_id: str
@@ -186,6 +188,7 @@ class Prediction:
     descriptions: tuple[str | None, ...] = ()
     raw: str | None = None
     uncertainty: tuple[float, ...] | None = None
+    voc_samples: tuple[float | None, ...] = ()
     flags: tuple[str, ...] = ()
     num_frames_total: int | None = None
 

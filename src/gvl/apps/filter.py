@@ -1,0 +1,90 @@
+"""Success-filtered imitation data (paper, Sec. 5): keep the episodes GVL-SD calls successes.
+
+The output is what the next step needs: a list of kept episodes (JSON or CSV) and, when
+the run scored a LeRobot dataset, the selection in the form LeRobot training takes it,
+`lerobot-train --dataset.episodes='[0, 3, 7]'` (`DatasetConfig.episodes`, a list of
+episode indices).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gvl.apps.detect import detect
+from gvl.apps.rundir import Run, episode_label
+
+
+@dataclass(frozen=True)
+class Selection:
+    threshold: float
+    total: int
+    kept_rows: tuple[dict[str, Any], ...]
+    lerobot_root: str | None  # the LeRobot dataset the run scored, if it was one
+
+    @property
+    def episode_indices(self) -> list[int]:
+        """Unique and sorted: LeRobot rejects a selection with duplicates."""
+        return sorted({int(r["episode_index"]) for r in self.kept_rows if r.get("episode_index") is not None})
+
+    @property
+    def lerobot_argument(self) -> str:
+        return "--dataset.episodes=[" + ",".join(map(str, self.episode_indices)) + "]"
+
+
+def select(run: Run, threshold: float) -> Selection:
+    """Episodes with VOC strictly above `threshold`; failed predictions are never kept."""
+    decisions = detect(run.rows, threshold, labels={}).decisions
+    kept_keys = {(d.episode_index, d.episode_id) for d in decisions if d.predicted}
+    kept = tuple(r for r in run.rows if (r.get("episode_index"), episode_label(r)) in kept_keys)
+    return Selection(threshold, len(run.rows), kept, lerobot_root(run))
+
+
+def lerobot_root(run: Run) -> str | None:
+    """The LeRobot dataset folder behind a run, recognised by its `meta/info.json`."""
+    candidates = [run.config.get("source")] + [r.get("source") for r in run.rows[:1]]
+    for candidate in candidates:
+        if isinstance(candidate, str) and candidate and (Path(candidate) / "meta" / "info.json").is_file():
+            return candidate
+    return None
+
+
+def selection_json(selection: Selection) -> dict[str, Any]:
+    document: dict[str, Any] = {
+        "threshold": selection.threshold,
+        "total_episodes": selection.total,
+        "kept_episodes": len(selection.kept_rows),
+        "episodes": selection.episode_indices,
+        "kept": [{"episode_index": r.get("episode_index"), "episode_id": r.get("episode_id"),
+                  "voc": r.get("voc"), "task": r.get("task")} for r in selection.kept_rows],
+    }
+    if selection.lerobot_root:
+        document["lerobot"] = {
+            "root": selection.lerobot_root,
+            "dataset.episodes": selection.episode_indices,
+            "train_argument": selection.lerobot_argument,
+        }
+    return document
+
+
+def selection_csv(selection: Selection) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(["episode_index", "episode_id", "voc", "task"])
+    for r in selection.kept_rows:
+        writer.writerow([r.get("episode_index"), r.get("episode_id"), r.get("voc"), r.get("task")])
+    return buffer.getvalue()
+
+
+def write_selection(selection: Selection, path: str | Path) -> Path:
+    """JSON (with the LeRobot selection when there is one) or CSV, by the file's suffix."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".csv":
+        path.write_text(selection_csv(selection))
+    else:
+        path.write_text(json.dumps(selection_json(selection), indent=2) + "\n")
+    return path

@@ -1,0 +1,263 @@
+"""OpenAI chat-completions transport: one backend for every server that speaks that protocol.
+
+Most ways of running a VLM expose the OpenAI chat-completions wire format, so this one
+module serves them all; only `base_url` (and whether a key is needed) changes:
+
+    OpenAI      base_url=None (https://api.openai.com/v1)      key: OPENAI_API_KEY
+    vLLM        http://localhost:8000/v1   (`vllm serve MODEL`)             no key needed
+    SGLang      http://localhost:30000/v1  (`python -m sglang.launch_server`) no key needed
+    Ollama      http://localhost:11434/v1  (`ollama serve`; model e.g. qwen2.5vl:7b) no key
+    LM Studio   http://localhost:1234/v1   (its local server tab)           no key needed
+    OpenRouter  https://openrouter.ai/api/v1                        key: OPENAI_API_KEY
+
+`base_url` may also come from OPENAI_BASE_URL. Against any server other than OpenAI's own
+a missing key is replaced by a placeholder, because self-hosted servers accept anything;
+a server that does want a key then answers 401, which surfaces as a PermanentError.
+
+The backend is a thin transport (see `gvl.types.Backend`): it never retries (the SDK's own
+retries are switched off, `gvl.client` retries once for every backend) and it maps the
+SDK's exceptions onto `gvl.errors`. Error messages are scrubbed of the API key because
+some servers echo the credentials they rejected.
+"""
+from __future__ import annotations
+
+import base64
+import email.utils
+import json
+import os
+import re
+import time
+from typing import Any, Mapping
+from urllib.parse import urlsplit, urlunsplit
+
+import openai
+
+from gvl.errors import (
+    BackendError,
+    ConnectionFailure,
+    InputError,
+    PermanentError,
+    RateLimitError,
+    RequestTimeout,
+    ServerError,
+)
+from gvl.types import Completion, ImagePart, Prompt, TextPart, TokenLogprob, Usage
+
+OPENAI_HOST = "api.openai.com"
+PLACEHOLDER_KEY = "not-needed"
+_KEY_LIKE = re.compile(r"sk-[A-Za-z0-9_\-*.]{6,}")
+_MAX_DETAIL = 300
+
+
+class OpenAIBackend:
+    """Any OpenAI-protocol chat model, called through the official `openai` SDK.
+
+    `temperature=None` or `max_tokens=None` leave the parameter out of the request, for
+    models that reject it (OpenAI's reasoning models accept only the default temperature).
+    """
+
+    def __init__(
+        self,
+        model: str,
+        *,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        temperature: float | None = 0.0,
+        max_tokens: int | None = 4096,
+        timeout: float = 120.0,
+        logprobs: bool = False,
+        top_logprobs: int = 0,
+        extra_body: dict | None = None,
+    ):
+        self.model = model
+        self.base_url = (base_url or os.environ.get("OPENAI_BASE_URL") or "").rstrip("/") or None
+        self.temperature = temperature
+        self.max_tokens = max_tokens
+        self.timeout = timeout
+        self.logprobs = logprobs
+        self.top_logprobs = top_logprobs
+        self.extra_body = dict(extra_body or {})
+        self._api_key = api_key or os.environ.get("OPENAI_API_KEY") or self._placeholder_key()
+        self._client = openai.OpenAI(
+            api_key=self._api_key, base_url=self.base_url, timeout=timeout, max_retries=0
+        )
+
+    def _placeholder_key(self) -> str:
+        if self._is_openai():
+            raise InputError(
+                "no OpenAI API key: set OPENAI_API_KEY or pass api_key "
+                "(or point base_url at a self-hosted server, which needs none)"
+            )
+        return PLACEHOLDER_KEY
+
+    def _is_openai(self) -> bool:
+        return self.base_url is None or urlsplit(self.base_url).hostname == OPENAI_HOST
+
+    def __reduce__(self):
+        """Rebuild from settings in another process (Ray workers): the SDK client cannot be pickled."""
+        options = dict(
+            base_url=self.base_url, api_key=self._api_key, temperature=self.temperature,
+            max_tokens=self.max_tokens, timeout=self.timeout, logprobs=self.logprobs,
+            top_logprobs=self.top_logprobs, extra_body=self.extra_body,
+        )
+        return (_rebuild, (self.model, options))
+
+    def __repr__(self) -> str:
+        return f"OpenAIBackend(model={self.model!r}, base_url={self.base_url!r})"
+
+    # ------------------------------------------------------------------ contract
+
+    def cache_key(self) -> dict[str, Any]:
+        """Everything that changes the answer; the key is left out, and so is any
+        user:password or query string in the URL, where credentials sometimes travel."""
+        return {
+            "backend": "openai",
+            "model": self.model,
+            "base_url": _without_credentials(self.base_url) if self.base_url else None,
+            "temperature": self.temperature,
+            "max_tokens": self.max_tokens,
+            "logprobs": self.logprobs,
+            "top_logprobs": self.top_logprobs,
+            "extra_body": self.extra_body,
+        }
+
+    def complete(self, prompt: Prompt) -> Completion:
+        try:
+            response = self._client.chat.completions.create(**self.request(prompt))
+        except openai.APIError as exc:
+            raise self._map_error(exc) from None
+        except json.JSONDecodeError as exc:
+            raise ServerError(f"the server's answer is not JSON: {exc}") from None
+        return _completion(response)
+
+    # ------------------------------------------------------------------ request
+
+    def request(self, prompt: Prompt) -> dict[str, Any]:
+        """The keyword arguments of `chat.completions.create` for `prompt`."""
+        messages: list[dict[str, Any]] = []
+        if prompt.system:
+            messages.append({"role": "system", "content": prompt.system})
+        messages.append({"role": "user", "content": [_content_part(p) for p in prompt.parts]})
+        kwargs: dict[str, Any] = {"model": self.model, "messages": messages}
+        if self.temperature is not None:
+            kwargs["temperature"] = self.temperature
+        if self.max_tokens is not None:
+            # OpenAI itself deprecated `max_tokens` (its reasoning models reject it); every
+            # other OpenAI-protocol server knows `max_tokens`, not always the new name.
+            kwargs["max_completion_tokens" if self._is_openai() else "max_tokens"] = self.max_tokens
+        if self.logprobs:
+            kwargs["logprobs"] = True
+            if self.top_logprobs:
+                kwargs["top_logprobs"] = self.top_logprobs
+        if self.extra_body:
+            kwargs["extra_body"] = self.extra_body
+        return kwargs
+
+    # ------------------------------------------------------------------ errors
+
+    def _map_error(self, exc: openai.APIError) -> BackendError:
+        message = self._scrub(_describe(exc))
+        if isinstance(exc, openai.APITimeoutError):
+            return RequestTimeout(f"no answer within {self.timeout:g} s")
+        if isinstance(exc, openai.APIConnectionError):
+            return ConnectionFailure(message)
+        if isinstance(exc, openai.APIStatusError):
+            status = exc.status_code
+            retry_after = retry_after_seconds(exc.response.headers)
+            if status == 429:
+                return RateLimitError(message, retry_after=retry_after)
+            if status >= 500:
+                return ServerError(message, retry_after=retry_after)
+            if status == 408:
+                return RequestTimeout(message, retry_after=retry_after)
+            return PermanentError(message)
+        # A 2xx body the SDK could not read: a misbehaving proxy or server, worth another try.
+        return ServerError(message)
+
+    def _scrub(self, text: str) -> str:
+        if self._api_key and self._api_key != PLACEHOLDER_KEY:
+            text = text.replace(self._api_key, "[redacted]")
+        return _KEY_LIKE.sub("[redacted]", text)[:_MAX_DETAIL]
+
+
+def _rebuild(model: str, options: Mapping[str, Any]) -> OpenAIBackend:
+    return OpenAIBackend(model, **options)
+
+
+def _content_part(part: TextPart | ImagePart) -> dict[str, Any]:
+    if isinstance(part, TextPart):
+        return {"type": "text", "text": part.text}
+    data = base64.b64encode(part.data).decode("ascii")
+    return {"type": "image_url", "image_url": {"url": f"data:{part.mime_type};base64,{data}"}}
+
+
+def _completion(response: Any) -> Completion:
+    choices = getattr(response, "choices", None)
+    if not choices:
+        # Some gateways (OpenRouter among them) answer 200 with an error object and no choices.
+        problem = getattr(response, "error", None) or "no error given"
+        raise ServerError(f"the server's answer has no choices: {str(problem)[:200]}")
+    choice = choices[0]
+    message = choice.message
+    # A structured refusal arrives with no content; its text lets the parser say "refused".
+    text = (message.content if message is not None else None) or getattr(message, "refusal", None) or ""
+    return Completion(
+        text=text,
+        usage=_usage(getattr(response, "usage", None)),
+        model=getattr(response, "model", None),
+        finish_reason=choice.finish_reason,
+        logprobs=_logprobs(choice.logprobs),
+    )
+
+
+def _usage(usage: Any) -> Usage:
+    if usage is None:
+        return Usage()
+    return Usage(input_tokens=usage.prompt_tokens or 0, output_tokens=usage.completion_tokens or 0)
+
+
+def _logprobs(logprobs: Any) -> tuple[TokenLogprob, ...] | None:
+    content = getattr(logprobs, "content", None) if logprobs is not None else None
+    if content is None:
+        return None
+    return tuple(
+        TokenLogprob(
+            token=item.token,
+            logprob=float(item.logprob),
+            top=tuple((alt.token, float(alt.logprob)) for alt in (item.top_logprobs or ())),
+        )
+        for item in content
+    )
+
+
+def _describe(exc: openai.APIError) -> str:
+    if isinstance(exc, openai.APIStatusError):
+        return f"HTTP {exc.status_code}: {exc.message}"
+    cause = f" ({exc.__cause__})" if exc.__cause__ else ""
+    return f"{type(exc).__name__}: {exc.message}{cause}"
+
+
+def retry_after_seconds(headers: Mapping[str, str]) -> float | None:
+    """Seconds to wait from `retry-after-ms`, or `Retry-After` as seconds or an HTTP date."""
+    for name, scale in (("retry-after-ms", 1000.0), ("retry-after", 1.0)):
+        value = headers.get(name)
+        if value is None:
+            continue
+        try:
+            return max(0.0, float(value) / scale)
+        except ValueError:
+            pass
+    value = headers.get("retry-after")
+    if value:
+        parsed = email.utils.parsedate_tz(value)
+        if parsed is not None:
+            return max(0.0, email.utils.mktime_tz(parsed) - time.time())
+    return None
+
+
+def _without_credentials(url: str) -> str:
+    parts = urlsplit(url)
+    host = parts.hostname or ""
+    if parts.port:
+        host = f"{host}:{parts.port}"
+    return urlunsplit((parts.scheme, host, parts.path, "", ""))

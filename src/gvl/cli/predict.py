@@ -1,0 +1,93 @@
+"""`gvl predict`: one trajectory in, per-frame values, VOC and optionally a plot out."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from gvl.cli._options import add_estimator_arguments, build_estimator
+from gvl.errors import InputError
+
+HELP = "predict per-frame task progress for one video or image folder"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", metavar="SOURCE", help="video file, folder of images, or .npy array")
+    parser.add_argument("--task", help="the task in words (without it, the goal image or the last frame is the goal)")
+    parser.add_argument("--goal", help="a goal image shown beside (or instead of) the task text")
+    parser.add_argument("--example", action="append", default=[], metavar="SOURCE:TASK",
+                        help="an in-context example (an expert demonstration, scored t/T); repeatable")
+    parser.add_argument("--output", type=Path, metavar="FILE.json", help="write the prediction as JSON")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png", help="draw the value curve with frame thumbnails")
+    parser.add_argument("--dry-run", action="store_true", help="show images, token and cost estimates; send nothing")
+    add_estimator_arguments(parser)
+
+
+def split_example(spec: str) -> tuple[str, str | None]:
+    """SOURCE:TASK, where SOURCE is the longest prefix that exists on disk (paths may hold ':')."""
+    for cut in [i for i, c in enumerate(spec) if c == ":"][::-1]:
+        if Path(spec[:cut]).exists():
+            return spec[:cut], spec[cut + 1:] or None
+    if Path(spec).exists():
+        return spec, None
+    raise InputError(f"--example {spec!r}: no file or folder named by its SOURCE part (expected SOURCE:TASK)")
+
+
+def prediction_json(prediction, source: str) -> dict:
+    """The prediction as plain JSON: values 0-1 in time order, null where the model gave none."""
+    return {
+        "source": source,
+        "task": prediction.task,
+        "model": prediction.model,
+        "estimator": prediction.estimator,
+        "status": prediction.status,
+        "voc": prediction.voc,
+        "coverage": prediction.coverage,
+        "frame_indices": list(prediction.frame_indices),
+        "values": [None if math.isnan(v) else v for v in prediction.values],
+        "uncertainty": list(prediction.uncertainty) if prediction.uncertainty is not None else None,
+        "voc_samples": list(prediction.voc_samples),
+        "descriptions": list(prediction.descriptions),
+        "num_frames_total": prediction.num_frames_total,
+        "attempts": [
+            {"number": a.number, "outcome": a.outcome, "detail": a.detail, "cached": a.cached,
+             "seconds": round(a.seconds, 3), "input_tokens": a.usage.input_tokens, "output_tokens": a.usage.output_tokens}
+            for a in prediction.attempts
+        ],
+        "usage": {"input_tokens": prediction.usage.input_tokens, "output_tokens": prediction.usage.output_tokens},
+        "cost": prediction.cost,
+        "flags": list(prediction.flags),
+        "raw": prediction.raw,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from gvl.sources import load_trajectory
+
+    trajectory = load_trajectory(args.source, task=args.task, goal=args.goal)
+    examples = [load_trajectory(path, task=task) for path, task in map(split_example, args.example)]
+    estimator = build_estimator(args)
+    if args.dry_run:
+        from gvl.dryrun import estimate
+
+        print(estimate(estimator, [trajectory], examples=examples))
+        return 0
+    prediction = estimator.predict(trajectory, examples=examples)
+    if args.output:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(json.dumps(prediction_json(prediction, str(args.source)), indent=2))
+    if args.plot:
+        from gvl.plots import plot_values
+
+        plot_values(prediction, trajectory.frames.read(prediction.frame_indices) if prediction.frame_indices else [],
+                    args.plot)
+    voc = "n/a" if prediction.voc is None else f"{prediction.voc:.3f}"
+    print(f"{trajectory.id}: status {prediction.status}, VOC {voc}, {len(prediction.attempts)} attempt(s), "
+          f"{prediction.usage.total_tokens} tokens, coverage {prediction.coverage:.0%}")
+    if not prediction.ok:
+        reason = prediction.attempts[-1].detail if prediction.attempts else prediction.status
+        print(f"gvl predict: {prediction.status}: {reason or prediction.status}".splitlines()[0], file=sys.stderr)
+        return 1
+    return 0

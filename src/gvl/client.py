@@ -1,0 +1,201 @@
+"""Everything around a model call, written once for every backend: cache, retries, limits, cost.
+
+Backends are thin transports that raise `gvl.errors`; this layer decides what to do about
+a failure, so every API is retried, throttled and priced alike. `Client.complete` never
+raises for a transport failure: it returns an `Exchange` that records every attempt, so
+one bad episode never stops a batch of thousands and every result says what happened.
+"""
+from __future__ import annotations
+
+import logging
+import random
+import sqlite3
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import pydantic
+
+from gvl.cache import ResponseCache
+from gvl.errors import BackendError, PermanentError, RateLimitError, RequestTimeout, TransientError
+from gvl.tokens import estimate_input_tokens
+from gvl.types import Attempt, Backend, Completion, Prompt, Usage
+
+log = logging.getLogger(__name__)
+
+_MAX_DETAIL = 200
+
+
+class RetryPolicy(pydantic.BaseModel):
+    """When to try again after a transient failure, and how long to wait first.
+
+    Waits grow as `base_delay * 2**(n-1)` up to `max_delay`, each spread by +-`jitter`
+    (a fraction) so that 32 threads hit by the same 429 do not come back in lockstep. A
+    server's Retry-After is obeyed as given (up to `max_retry_after`). Timeouts get their
+    own, smaller budget (`timeout_attempts`) because each one already cost a full timeout.
+    """
+
+    model_config = pydantic.ConfigDict(frozen=True, extra="forbid")
+
+    max_attempts: int = pydantic.Field(6, ge=1)
+    base_delay: float = pydantic.Field(1.0, ge=0)
+    max_delay: float = pydantic.Field(60.0, ge=0)
+    jitter: float = pydantic.Field(0.5, ge=0, le=1)
+    timeout_attempts: int = pydantic.Field(3, ge=1)
+    max_retry_after: float = pydantic.Field(300.0, ge=0)
+
+    def delay(self, failures: int, retry_after: float | None = None, draw: float = 0.5) -> float:
+        """Seconds to wait after the `failures`-th failure; `draw` is a uniform sample in [0, 1)."""
+        if retry_after is not None:
+            return min(max(retry_after, 0.0), self.max_retry_after)
+        backoff = min(self.base_delay * 2.0 ** (failures - 1), self.max_delay)
+        return backoff * (1.0 + self.jitter * (2.0 * draw - 1.0))
+
+
+class Limiter(Protocol):
+    """Client-side requests/tokens per minute (gvl.ratelimit); the client only calls it."""
+
+    def acquire(self, estimated_tokens: int) -> None: ...
+
+    def record(self, usage: Usage) -> None: ...
+
+    def backoff(self, retry_after: float | None) -> None: ...
+
+
+class Prices(Protocol):
+    """Per-model prices (gvl.pricing); `None` when the model's price is unknown."""
+
+    def cost(self, model: str, usage: Usage) -> float | None: ...
+
+
+@dataclass(frozen=True)
+class Exchange:
+    """The outcome of one `Client.complete`: an answer, or the error that ended the tries.
+
+    `attempts` and `cost` describe what this call spent: a cached answer is one attempt
+    with `cached=True`, no tokens and no cost (the completion keeps its original usage).
+    """
+
+    completion: Completion | None
+    attempts: tuple[Attempt, ...]
+    error: BackendError | None
+    cached: bool
+    cost: float | None
+
+    @property
+    def ok(self) -> bool:
+        return self.completion is not None
+
+    @property
+    def usage(self) -> Usage:
+        """Tokens spent by this call's attempts."""
+        return sum((a.usage for a in self.attempts), Usage())
+
+
+class Client:
+    """A backend with a response cache, retries, an optional rate limiter and prices.
+
+    Thread-safe: it keeps no per-call state, so one client serves many threads at once.
+    `sleep` is injectable so tests (and simulations) need not wait out real backoffs.
+    """
+
+    def __init__(
+        self,
+        backend: Backend,
+        *,
+        cache: ResponseCache | None = None,
+        retry: RetryPolicy = RetryPolicy(),
+        limiter: Limiter | None = None,
+        prices: Prices | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        estimate_tokens: Callable[[Prompt], int] | None = None,
+    ):
+        self.backend = backend
+        self.cache = cache
+        self.retry = retry
+        self.limiter = limiter
+        self.prices = prices
+        self._sleep = sleep
+        self.estimate_tokens = estimate_tokens
+        self._random = random.Random()
+
+    def complete(self, prompt: Prompt, use_cache: bool = True) -> Exchange:
+        """The answer to `prompt`, from the cache or the backend.
+
+        `use_cache=False` skips looking up a cached answer (to re-ask after a bad one) but
+        still stores the fresh answer, replacing the old one.
+        """
+        key = self.cache.key(self.backend.cache_key(), prompt) if self.cache is not None else None
+        if key is not None and use_cache:
+            hit = self._cached(key)
+            if hit is not None:
+                return hit
+        attempts: list[Attempt] = []
+        error: BackendError | None = None
+        timeouts = 0
+        for number in range(1, self.retry.max_attempts + 1):
+            completion, error, seconds = self._call(prompt)
+            if completion is not None:
+                attempts.append(Attempt(number, "ok", "", False, seconds, completion.usage))
+                self._store(key, completion)
+                return Exchange(completion, tuple(attempts), None, False, self._cost(completion.usage))
+            attempts.append(Attempt(number, error.outcome, _detail(error), False, seconds))
+            timeouts += isinstance(error, RequestTimeout)
+            if not isinstance(error, TransientError) or timeouts >= self.retry.timeout_attempts:
+                break
+            if isinstance(error, RateLimitError) and self.limiter is not None:
+                self.limiter.backoff(error.retry_after)
+            if number < self.retry.max_attempts:
+                wait = self.retry.delay(number, error.retry_after, self._random.random())
+                log.info("%s: attempt %d failed (%s); retrying in %.1f s", self.backend.model, number, error.outcome, wait)
+                self._sleep(wait)
+        log.warning("%s: gave up after %d attempt(s): %s", self.backend.model, len(attempts), _detail(error))
+        return Exchange(None, tuple(attempts), error, False, self._cost(Usage()))
+
+    def _call(self, prompt: Prompt) -> tuple[Completion | None, BackendError | None, float]:
+        start = time.monotonic()
+        try:
+            if self.limiter is not None:
+                self.limiter.acquire(self._estimated_tokens(prompt))
+                start = time.monotonic()
+            completion = self.backend.complete(prompt)
+        except BackendError as exc:
+            return None, exc, time.monotonic() - start
+        except Exception as exc:  # a bug must not stop the batch; it is recorded, not retried
+            log.exception("%s: unexpected error while asking the model", self.backend.model)
+            return None, PermanentError(f"{type(exc).__name__}: {exc}"), time.monotonic() - start
+        if self.limiter is not None:
+            self.limiter.record(completion.usage)
+        return completion, None, time.monotonic() - start
+
+    def _estimated_tokens(self, prompt: Prompt) -> int:
+        if self.estimate_tokens is not None:
+            return self.estimate_tokens(prompt)
+        return estimate_input_tokens(prompt, self.backend.model)
+
+    def _cached(self, key: str) -> Exchange | None:
+        start = time.monotonic()
+        try:
+            completion = self.cache.get(key)
+        except (sqlite3.Error, ValueError, KeyError, TypeError) as exc:
+            log.warning("response cache %s unreadable for one entry (%s); asking the model", self.cache.path, exc)
+            return None
+        if completion is None:
+            return None
+        attempt = Attempt(1, "ok", "cached", True, time.monotonic() - start)
+        return Exchange(completion, (attempt,), None, True, self._cost(Usage()))
+
+    def _store(self, key: str | None, completion: Completion) -> None:
+        if key is None:
+            return
+        try:
+            self.cache.put(key, completion)
+        except sqlite3.Error as exc:  # a full disk must not lose the answer we just paid for
+            log.warning("could not write response cache %s: %s", self.cache.path, exc)
+
+    def _cost(self, usage: Usage) -> float | None:
+        return None if self.prices is None else self.prices.cost(self.backend.model, usage)
+
+
+def _detail(error: BackendError | None) -> str:
+    return "" if error is None else str(error)[:_MAX_DETAIL]

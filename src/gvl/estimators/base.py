@@ -1,0 +1,14 @@
+"""What every VLM-backed estimator needs: a `Client` around whatever it was given."""
+from __future__ import annotations
+
+from gvl.cache import ResponseCache
+from gvl.client import Client, RetryPolicy
+from gvl.types import Backend
+
+
+def as_client(backend: Backend | Client, cache: ResponseCache | bool = True, retry: RetryPolicy | None = None) -> Client:
+    """A ready `Client` is used as is; a bare backend gets the default cache and retries."""
+    if isinstance(backend, Client):
+        return backend
+    store = ResponseCache.default() if cache is True else (cache or None)
+    return Client(backend, cache=store, retry=retry or RetryPolicy())

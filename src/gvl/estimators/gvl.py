@@ -1,0 +1,260 @@
+"""Generative Value Learning: the paper's estimator.
+
+The model sees the first frame as a 0% anchor, then all sampled frames in a random
+order, and names a completion percentage for each. Shuffling is the point: in time order
+a model can score frames by position alone, shuffled it has to look at them. Answers are
+aligned back to time by frame label, and an answer that misses frames is re-asked with a
+fresh permutation rather than patched.
+
+Beyond the paper, `permutations=M` asks M independently shuffled queries and takes the
+per-frame median: a cheap ensemble whose spread doubles as an uncertainty.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+import zlib
+from dataclasses import dataclass, replace
+from typing import Literal, Sequence
+
+import numpy as np
+
+from gvl.cache import ResponseCache
+from gvl.client import Client, RetryPolicy
+from gvl.estimators.base import as_client
+from gvl.errors import InputError
+from gvl.method.images import encode_image
+from gvl.method.parse import parse_answer, to_time_order
+from gvl.method.prompt import ShownFrames, build_prompt, default_progress, labels, permutation
+from gvl.method.sampling import sample_indices
+from gvl.method.voc import voc
+from gvl.types import Attempt, Backend, Prediction, Prompt, Trajectory, Usage
+
+# Better answers first: a complete answer beats a partial one, a partial one beats a
+# refusal (which at least is an answer), and anything beats a transport failure.
+_STATUS_RANK = {"ok": 4, "partial": 3, "refused": 2, "unparseable": 1, "error": 0}
+
+
+@dataclass(frozen=True)
+class _Query:
+    """One trajectory, sampled and encoded once, shared by every attempt and permutation."""
+
+    trajectory: Trajectory
+    frame_indices: tuple[int, ...]
+    images: tuple[bytes, ...]
+    goal: bytes | None
+    examples: tuple[ShownFrames, ...]
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """The best answer one shuffled query got, after re-asks."""
+
+    status: str
+    values: tuple[float, ...]
+    descriptions: tuple[str | None, ...]
+    attempts: tuple[Attempt, ...]
+    usage: Usage
+    cost: float | None
+    raw: str | None
+    clipped: bool
+
+    @property
+    def rank(self) -> tuple[int, int]:
+        return _STATUS_RANK[self.status], sum(not math.isnan(v) for v in self.values)
+
+
+def _add_costs(costs: Sequence[float | None]) -> float | None:
+    known = [c for c in costs if c is not None]
+    return sum(known) if known else None
+
+
+class GVL:
+    """Zero-shot (or in-context) value estimates for one trajectory per `predict` call.
+
+    `backend` is a `Backend` (wrapped in a `Client` with the default response cache) or
+    a ready `Client`. `examples` given here are shown before every query; `predict`'s own
+    examples are added to them.
+    """
+
+    name = "gvl"
+
+    def __init__(
+        self,
+        backend: Backend | Client,
+        *,
+        num_frames: int = 30,
+        shuffle: bool = True,
+        seed: int = 0,
+        template: Literal["paper", "json"] = "paper",
+        image_size: int | None = 512,
+        jpeg_quality: int = 90,
+        answer_attempts: int = 3,
+        permutations: int = 1,
+        examples: Sequence[Trajectory] = (),
+        example_frames: int | None = None,
+        cache: ResponseCache | bool = True,
+        retry: RetryPolicy | None = None,
+    ):
+        if num_frames < 2:
+            raise InputError(f"num_frames must be at least 2, got {num_frames}")
+        if answer_attempts < 1 or permutations < 1:
+            raise InputError("answer_attempts and permutations must be at least 1")
+        self.client = as_client(backend, cache, retry)
+        self.num_frames = num_frames
+        self.shuffle = shuffle
+        self.seed = seed
+        self.template = template
+        self.image_size = image_size
+        self.jpeg_quality = jpeg_quality
+        self.answer_attempts = answer_attempts
+        self.permutations = permutations
+        self.examples = tuple(examples)
+        self.example_frames = example_frames or num_frames
+
+    @property
+    def model(self) -> str:
+        return self.client.backend.model
+
+    # ------------------------------------------------------------------ public verbs
+
+    def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
+        try:
+            query = self._query(trajectory, examples)
+        except InputError as exc:
+            return self._failed(trajectory, str(exc))
+        answers = [self._ask(query, m) for m in range(self.permutations)]
+        return self._combine(query, answers)
+
+    def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
+        """The first prompt of each permutation, built but not sent (for dry runs and inspection)."""
+        query = self._query(trajectory, examples)
+        return [self._prompt(query, self._order(len(query.images), m, 0)) for m in range(self.permutations)]
+
+    # ------------------------------------------------------------------ building
+
+    def _encode(self, frames: Sequence[np.ndarray]) -> tuple[bytes, ...]:
+        return tuple(encode_image(f, self.image_size, self.jpeg_quality) for f in frames)
+
+    def _query(self, trajectory: Trajectory, examples: Sequence[Trajectory]) -> _Query:
+        if len(trajectory) < 1:
+            raise InputError(f"trajectory {trajectory.id!r} has no frames")
+        indices = tuple(sample_indices(len(trajectory), self.num_frames))
+        images = self._encode(trajectory.frames.read(indices))
+        if trajectory.goal is not None:
+            goal = self._encode([trajectory.goal])[0]
+        elif not trajectory.task:
+            goal = images[-1]  # the paper's image-goal setting: the last frame names the goal
+        else:
+            goal = None
+        shown = tuple(self._example(ex, k) for k, ex in enumerate((*self.examples, *examples)))
+        return _Query(trajectory, indices, images, goal, shown)
+
+    def _example(self, example: Trajectory, k: int) -> ShownFrames:
+        indices = sample_indices(len(example), self.example_frames)
+        if example.progress is not None:
+            progress = tuple(100.0 * float(example.progress[i]) for i in indices)
+        else:
+            progress = default_progress(len(indices))
+        order = permutation(len(indices), self._derive("example", k), self.shuffle)
+        return ShownFrames(self._encode(example.frames.read(indices)), order, progress, example.task)
+
+    def _derive(self, *key: object) -> int:
+        """A seed for one purpose, fixed by the estimator's seed so runs repeat exactly."""
+        words = [self.seed, *(zlib.crc32(k.encode()) if isinstance(k, str) else k for k in key)]
+        return int(np.random.SeedSequence([abs(int(w)) for w in words]).generate_state(1)[0])
+
+    def _order(self, n: int, m: int, attempt: int) -> tuple[int, ...]:
+        return permutation(n, self._derive(m, attempt), self.shuffle)
+
+    def _prompt(self, query: _Query, order: tuple[int, ...]) -> Prompt:
+        shown = ShownFrames(query.images, order)
+        return build_prompt(query.trajectory.task, query.images[0], shown, query.examples, query.goal, self.template)
+
+    # ------------------------------------------------------------------ asking
+
+    def _ask(self, query: _Query, m: int) -> _Answer:
+        """One shuffled query, re-asked with a fresh permutation until an answer covers every frame."""
+        n = len(query.images)
+        expected = labels(ShownFrames(query.images, tuple(range(n))))
+        best: _Answer | None = None
+        attempts: list[Attempt] = []
+        for attempt in range(self.answer_attempts):
+            order = self._order(n, m, attempt)
+            # Without shuffling a re-ask repeats the prompt: only a fresh sample can differ.
+            exchange = self.client.complete(self._prompt(query, order), use_cache=self.shuffle or attempt == 0)
+            numbered = [replace(a, number=len(attempts) + i + 1) for i, a in enumerate(exchange.attempts)]
+            if exchange.completion is None:
+                attempts.extend(numbered)
+                failed = _Answer("error", (math.nan,) * n, (None,) * n, (), Usage(), exchange.cost,
+                                 str(exchange.error) if exchange.error else None, False)
+                best = failed if best is None else best
+                break
+            parsed = parse_answer(exchange.completion.text, expected)
+            numbered[-1] = replace(numbered[-1], outcome=parsed.status)
+            attempts.extend(numbered)
+            values, descriptions = to_time_order(parsed, order)
+            candidate = _Answer(
+                parsed.status, tuple(values), tuple(descriptions), (), exchange.completion.usage,
+                exchange.cost, exchange.completion.text, bool(parsed.clipped),
+            )
+            if best is None or candidate.rank > best.rank:
+                best = replace(candidate, usage=candidate.usage + (best.usage if best else Usage()),
+                               cost=_add_costs([candidate.cost, best.cost if best else None]))
+            else:
+                best = replace(best, usage=best.usage + candidate.usage, cost=_add_costs([best.cost, candidate.cost]))
+            if parsed.status == "ok":
+                break
+        assert best is not None
+        return replace(best, attempts=tuple(attempts))
+
+    # ------------------------------------------------------------------ combining
+
+    def _combine(self, query: _Query, answers: list[_Answer]) -> Prediction:
+        answered = [a for a in answers if a.status in ("ok", "partial")]
+        best = max(answers, key=lambda a: a.rank)
+        if answered:
+            stack = np.array([a.values for a in answered], dtype=float)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+                values = tuple(float(v) for v in np.nanmedian(stack, axis=0))
+                spread = tuple(float(s) for s in np.nanstd(stack, axis=0)) if len(answered) > 1 else None
+            status = "ok" if not any(math.isnan(v) for v in values) else "partial"
+        else:
+            values, spread, status = best.values, None, best.status
+        attempts = [a for answer in answers for a in answer.attempts]
+        return Prediction(
+            trajectory_id=query.trajectory.id,
+            frame_indices=query.frame_indices,
+            values=values,
+            status=status,  # type: ignore[arg-type]
+            voc=voc(values) if answered else None,
+            estimator=self.name,
+            model=self.model,
+            task=query.trajectory.task,
+            attempts=tuple(replace(a, number=i + 1) for i, a in enumerate(attempts)),
+            usage=sum((a.usage for a in answers), Usage()),
+            cost=_add_costs([a.cost for a in answers]),
+            descriptions=best.descriptions,
+            raw=best.raw,
+            uncertainty=spread,
+            voc_samples=tuple(voc(a.values) if a in answered else None for a in answers) if len(answers) > 1 else (),
+            flags=("clipped",) if any(a.clipped for a in answers) else (),
+            num_frames_total=len(query.trajectory),
+        )
+
+    def _failed(self, trajectory: Trajectory, reason: str) -> Prediction:
+        return Prediction(
+            trajectory_id=trajectory.id, frame_indices=(), values=(), status="error", voc=None,
+            estimator=self.name, model=self.model, task=trajectory.task,
+            attempts=(Attempt(1, "error", reason),), raw=reason,
+        )
+
+
+class NoShuffleGVL(GVL):
+    """The paper's ablation: frames in time order, so position alone can fake progress."""
+
+    name = "no-shuffle"
+
+    def __init__(self, backend: Backend | Client, **options):
+        super().__init__(backend, **{**options, "shuffle": False})

@@ -1,0 +1,222 @@
+"""TOPReward: progress as the model's own belief that the task is done (Chen et al. 2026).
+
+Instead of asking for a number, show the model a growing prefix of the video and read
+the probability it gives to "True" after the statement "The above video shows a robot
+manipulation trajectory that completes the following task: ... The answer is:". As the
+prefix approaches completion that probability rises, so log P("True") per prefix, min-max
+normalised over the trajectory, is a progress curve (arXiv 2602.19313 reports VOC 0.947
+with Qwen3-VL, where GVL on the same model was near zero). No text is parsed, so there
+is nothing to misformat; what it needs is token log-probabilities:
+
+- a local model (`TransformersBackend`): `score_continuation` scores "True" exactly by a
+  forward pass;
+- an OpenAI-compatible server that returns logprobs (vLLM, SGLang): one generated token
+  with `top_logprobs`; P("True") is read among the alternatives of that token (every
+  token that is "True" up to surrounding whitespace counts). When "True" is not among
+  them its log-probability is unknown (below the last alternative): that prefix stays
+  NaN, flagged `true_not_in_top_logprobs`, rather than getting a made-up value.
+
+The `Prediction` is the same as GVL's (values in time order, VOC, status, attempts), so
+every application works on it unchanged; `raw` holds the unnormalised log-probabilities.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from typing import Any, Sequence
+
+import numpy as np
+
+from gvl.cache import ResponseCache
+from gvl.client import Client, RetryPolicy
+from gvl.errors import BackendError, InputError
+from gvl.method.images import encode_image
+from gvl.method.sampling import sample_indices
+from gvl.method.voc import voc
+from gvl.types import Attempt, Backend, ImagePart, Prediction, Prompt, TextPart, Trajectory, Usage
+
+STATEMENT = (
+    "The above video shows a robot manipulation trajectory that completes the following task: "
+    "{instruction} Decide whether the above statement is True or not. The answer is:"
+)
+ANSWER = "True"
+
+# What an OpenAI-compatible backend must be built with for TOPReward: one greedy token and
+# its most likely alternatives (20 is the most OpenAI's API allows; vLLM allows more).
+OPENAI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0}
+
+
+def prefix_ends(num_sampled: int, num_prefixes: int | None) -> list[int]:
+    """Positions (among the sampled frames) where each scored prefix ends; the last is always scored."""
+    return sample_indices(num_sampled, num_prefixes or num_sampled)
+
+
+def normalise(logprobs: Sequence[float]) -> tuple[tuple[float, ...], bool]:
+    """Min-max to [0, 1] over the finite values (NaN stays NaN); (values, constant).
+
+    A constant curve carries no progress information; it becomes 0.5 everywhere (neither
+    "nothing done" nor "done") and is reported as constant.
+    """
+    array = np.asarray(logprobs, dtype=float)
+    finite = np.isfinite(array)
+    if not finite.any():
+        return tuple(math.nan for _ in array), False
+    low, high = array[finite].min(), array[finite].max()
+    if high - low <= 1e-12:
+        return tuple(0.5 if f else math.nan for f in finite), True
+    return tuple(float((v - low) / (high - low)) if f else math.nan for v, f in zip(array, finite)), False
+
+
+def true_logprob(alternatives: Sequence[tuple[str, float]]) -> float | None:
+    """log P(answer is "True") from one token's top alternatives, or None when it is not among them."""
+    matches = [lp for token, lp in alternatives if token.strip() == ANSWER]
+    if not matches:
+        return None
+    return float(np.logaddexp.reduce(matches)) if len(matches) > 1 else float(matches[0])
+
+
+class TOPReward:
+    """Likelihood-based progress for one trajectory per `predict` call.
+
+    `num_frames` frames are sampled as for GVL; `num_prefixes` prefixes of them are scored
+    (default: one ending at every sampled frame); each prefix shows at most
+    `max_prefix_frames` of its frames (evenly spaced, first and last kept).
+    """
+
+    name = "topreward"
+    answer_tokens = 1  # what a dry run should expect each request to generate
+
+    def __init__(
+        self,
+        backend: Backend | Client,
+        *,
+        num_frames: int = 30,
+        num_prefixes: int | None = None,
+        max_prefix_frames: int | None = None,
+        image_size: int | None = 512,
+        jpeg_quality: int = 90,
+        cache: ResponseCache | bool = True,
+        retry: RetryPolicy | None = None,
+    ):
+        if num_frames < 2:
+            raise InputError(f"num_frames must be at least 2, got {num_frames}")
+        if num_prefixes is not None and num_prefixes < 2:
+            raise InputError(f"num_prefixes must be at least 2, got {num_prefixes}")
+        if isinstance(backend, Client):
+            self.client = backend
+        else:
+            store = ResponseCache.default() if cache is True else (cache or None)
+            self.client = Client(backend, cache=store, retry=retry or RetryPolicy())
+        inner = self.client.backend
+        self._scores_directly = callable(getattr(inner, "score_continuation", None))
+        if not self._scores_directly and not getattr(inner, "logprobs", False):
+            raise InputError(
+                f"TOPReward needs token log-probabilities, which backend {type(inner).__name__} "
+                f"({inner.model}) does not return: use a transformers model, or an OpenAI-compatible "
+                f"server with logprobs, e.g. OpenAIBackend(model, base_url=..., **OPENAI_OPTIONS)"
+            )
+        self.num_frames = num_frames
+        self.num_prefixes = num_prefixes
+        self.max_prefix_frames = max_prefix_frames
+        self.image_size = image_size
+        self.jpeg_quality = jpeg_quality
+
+    @property
+    def model(self) -> str:
+        return self.client.backend.model
+
+    # ------------------------------------------------------------------ prompts
+
+    def _sampled(self, trajectory: Trajectory) -> tuple[list[int], list[bytes]]:
+        if len(trajectory) < 1:
+            raise InputError(f"trajectory {trajectory.id!r} has no frames")
+        if not trajectory.task:
+            raise InputError(f"trajectory {trajectory.id!r} has no task text; TOPReward's statement needs one")
+        indices = sample_indices(len(trajectory), self.num_frames)
+        frames = trajectory.frames.read(indices)
+        return indices, [encode_image(f, self.image_size, self.jpeg_quality) for f in frames]
+
+    def prefix_prompt(self, images: Sequence[bytes], task: str) -> Prompt:
+        """The frames of one prefix, then the statement; the answer follows it."""
+        shown = images
+        if self.max_prefix_frames is not None and len(images) > self.max_prefix_frames:
+            shown = [images[i] for i in sample_indices(len(images), self.max_prefix_frames)]
+        parts = [ImagePart(data) for data in shown]
+        parts.append(TextPart(STATEMENT.format(instruction=task.strip())))
+        return Prompt(tuple(parts))
+
+    def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
+        """Every prefix prompt, built but not sent (for dry runs and inspection)."""
+        _, images = self._sampled(trajectory)
+        return [self.prefix_prompt(images[: end + 1], trajectory.task) for end in prefix_ends(len(images), self.num_prefixes)]
+
+    # ------------------------------------------------------------------ scoring
+
+    def _score(self, prompt: Prompt) -> tuple[float | None, tuple[Attempt, ...], Usage, float | None, str]:
+        """(log P(True) or None, attempts, usage, cost, problem) for one prefix."""
+        if self._scores_directly:
+            try:
+                tokens = self.client.backend.score_continuation(prompt, ANSWER)
+            except BackendError as exc:
+                return None, (Attempt(1, exc.outcome, str(exc)[:200]),), Usage(), None, "error"
+            except Exception as exc:  # a local model's failure (out of memory, say) must not stop a batch
+                return None, (Attempt(1, "error", f"{type(exc).__name__}: {exc}"[:200]),), Usage(), None, "error"
+            return float(sum(t.logprob for t in tokens)), (Attempt(1, "ok"),), Usage(), None, ""
+        exchange = self.client.complete(prompt)
+        if exchange.completion is None:
+            return None, exchange.attempts, exchange.usage, exchange.cost, "error"
+        first = (exchange.completion.logprobs or (None,))[0]
+        if first is None:
+            return None, exchange.attempts, exchange.usage, exchange.cost, "no_logprobs_returned"
+        value = true_logprob([(first.token, first.logprob), *first.top])
+        problem = "" if value is not None else "true_not_in_top_logprobs"
+        return value, exchange.attempts, exchange.usage, exchange.cost, problem
+
+    def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
+        """Scores every prefix; `examples` are not used (TOPReward is zero-shot)."""
+        try:
+            indices, images = self._sampled(trajectory)
+        except InputError as exc:
+            return self._failed(trajectory, str(exc))
+        ends = prefix_ends(len(images), self.num_prefixes)
+        logprobs: list[float] = []
+        attempts: list[Attempt] = []
+        usage, costs, problems = Usage(), [], set()
+        for end in ends:
+            value, tried, used, cost, problem = self._score(self.prefix_prompt(images[: end + 1], trajectory.task))
+            logprobs.append(math.nan if value is None else value)
+            attempts.extend(replace(a, number=len(attempts) + i + 1) for i, a in enumerate(tried))
+            usage, problems = usage + used, problems | ({problem} if problem else set())
+            costs.append(cost)
+        values, constant = normalise(logprobs)
+        scored = sum(not math.isnan(v) for v in values)
+        if scored:
+            status = "ok" if scored == len(values) else "partial"
+        else:  # nothing scored: a transport failure, or answers without a usable log-probability
+            status = "error" if "error" in problems else "unparseable"
+        known = [c for c in costs if c is not None]
+        flags = tuple(sorted(problems - {"error"})) + (("constant_scores",) if constant else ())
+        return Prediction(
+            trajectory_id=trajectory.id,
+            frame_indices=tuple(indices[e] for e in ends),
+            values=values,
+            status=status,
+            voc=voc(values) if scored else None,
+            estimator=self.name,
+            model=self.model,
+            task=trajectory.task,
+            attempts=tuple(attempts),
+            usage=usage,
+            cost=sum(known) if known else None,
+            raw=json.dumps({"logprob_true": [None if math.isnan(v) else v for v in logprobs]}),
+            flags=flags,
+            num_frames_total=len(trajectory),
+        )
+
+    def _failed(self, trajectory: Trajectory, reason: str) -> Prediction:
+        return Prediction(
+            trajectory_id=trajectory.id, frame_indices=(), values=(), status="error", voc=None,
+            estimator=self.name, model=self.model, task=trajectory.task,
+            attempts=(Attempt(1, "error", reason),), raw=reason,
+        )

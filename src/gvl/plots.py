@@ -1,0 +1,272 @@
+"""Pictures a researcher can put in a paper: value curves, VOC histograms, rankings, ROC.
+
+Every function draws on its own `matplotlib.figure.Figure` (the object API, never
+pyplot's global state), so plotting is safe from threads and leaks no figures across a
+report of thousands of episodes. Each returns the PNG bytes, and also writes the picture
+to `path` when one is given (format from its suffix: .png, .pdf, .svg), so a CLI can save a file and the HTML report can inline the
+same picture without a temporary file.
+"""
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence, Union
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+from PIL import Image
+
+from gvl.types import Prediction
+
+THUMBNAIL_PX = 96
+MAX_THUMBNAILS = 15
+
+
+@dataclass(frozen=True)
+class ValueCurve:
+    """What a value plot needs, from a `Prediction`, an episode row or two arrays."""
+
+    frame_indices: tuple[int, ...]
+    values: tuple[float, ...]
+    uncertainty: tuple[float, ...] | None = None
+    voc: float | None = None
+    title: str | None = None
+
+
+CurveLike = Union[Prediction, ValueCurve, Mapping[str, Any], tuple]
+
+
+def as_curve(curve: CurveLike) -> ValueCurve:
+    """Accept the shapes values arrive in: a Prediction, a run's episode row, or arrays.
+
+    A tuple is `(frame_indices, values)` or `(frame_indices, values, uncertainty)`.
+    `None` in values (JSON null) becomes NaN: a frame without a value is drawn as a gap.
+    """
+    if isinstance(curve, ValueCurve):
+        return curve
+    if isinstance(curve, Prediction):
+        return ValueCurve(tuple(curve.frame_indices), _floats(curve.values),
+                          _floats(curve.uncertainty) if curve.uncertainty else None,
+                          curve.voc, curve.task or curve.trajectory_id)
+    if isinstance(curve, Mapping):
+        uncertainty = curve.get("uncertainty")
+        return ValueCurve(tuple(int(i) for i in curve.get("frame_indices") or ()),
+                          _floats(curve.get("values") or ()),
+                          _floats(uncertainty) if uncertainty is not None and len(uncertainty) else None,
+                          curve.get("voc"), curve.get("task") or curve.get("episode_id"))
+    indices, values, *rest = curve
+    return ValueCurve(tuple(int(i) for i in indices), _floats(values),
+                      _floats(rest[0]) if rest and rest[0] is not None else None)
+
+
+def _floats(values: Sequence[float | None]) -> tuple[float, ...]:
+    return tuple(math.nan if v is None else float(v) for v in values)
+
+
+def plot_values(
+    curve: CurveLike,
+    thumbnails: Sequence[np.ndarray] | None = None,
+    path: str | Path | None = None,
+    *,
+    title: str | None = None,
+    max_thumbnails: int = MAX_THUMBNAILS,
+) -> bytes:
+    """The value curve over time, above the frames in true order and in predicted order.
+
+    `thumbnails` are RGB frames aligned with the curve's `frame_indices` (one per sampled
+    frame; `None` draws the curve alone). The second strip sorts the same frames by
+    predicted value: when it reads like the first, the model ordered the episode right
+    (VOC near 1), and where it does not, the reader sees which frames confused it.
+    Frames without a value are left out of the predicted-order strip.
+    """
+    c = as_curve(curve)
+    if thumbnails is not None and len(thumbnails) != len(c.frame_indices):
+        raise ValueError(f"{len(thumbnails)} thumbnails for {len(c.frame_indices)} frames")
+    strips = 2 if thumbnails else 0
+    fig = Figure(figsize=(10, 3.2 + 1.1 * strips), layout="constrained")
+    grid = fig.add_gridspec(1 + strips, 1, height_ratios=[3] + [1] * strips)
+    ax = fig.add_subplot(grid[0])
+    _draw_curve(ax, c)
+    heading = title or c.title
+    if c.voc is not None:
+        heading = f"{heading}   (VOC {c.voc:.3f})" if heading else f"VOC {c.voc:.3f}"
+    if heading:
+        ax.set_title(_literal(heading), loc="left", fontsize=10)
+    if thumbnails:
+        chosen = _spread(len(thumbnails), max_thumbnails)
+        small = [_shrink(thumbnails[i]) for i in chosen]
+        _draw_strip(fig.add_subplot(grid[1]), small, [c.frame_indices[i] for i in chosen],
+                    "true order")
+        values = np.asarray(c.values)
+        ranked = sorted((i for i in range(len(chosen)) if not math.isnan(values[chosen[i]])),
+                        key=lambda i: values[chosen[i]])
+        _draw_strip(fig.add_subplot(grid[2]), [small[i] for i in ranked],
+                    [c.frame_indices[chosen[i]] for i in ranked], "predicted order")
+    return _finish(fig, path)
+
+
+def _draw_curve(ax, c: ValueCurve) -> None:
+    x = np.asarray(c.frame_indices, dtype=float)
+    y = np.asarray(c.values, dtype=float)
+    ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, color="tab:blue", label="predicted value")
+    if c.uncertainty is not None:
+        u = np.asarray(c.uncertainty, dtype=float)
+        ax.fill_between(x, np.clip(y - u, 0, 1), np.clip(y + u, 0, 1), color="tab:blue",
+                        alpha=0.2, linewidth=0, label="spread")
+    if len(x) > 1:
+        ax.plot([x[0], x[-1]], [0, 1], linestyle="--", color="grey", linewidth=1,
+                label="linear progress")
+    missing = np.isnan(y)
+    if missing.any():
+        ax.plot(x[missing], np.zeros(missing.sum()), "x", color="tab:red", label="no value")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("frame index")
+    ax.set_ylabel("progress")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+
+
+def _draw_strip(ax, images: Sequence[np.ndarray], labels: Sequence[int], name: str) -> None:
+    """Thumbnails side by side on one axis, each labelled with its frame index."""
+    ax.set_axis_off()
+    ax.set_title(name, loc="left", fontsize=8)
+    if not images:
+        return
+    height = max(im.shape[0] for im in images)
+    width = max(im.shape[1] for im in images) * 1.06  # a small gap between frames
+    ax.set_xlim(0, len(images) * width)
+    ax.set_ylim(height + height * 0.3, 0)
+    ax.set_aspect("equal")
+    for i, (image, label) in enumerate(zip(images, labels)):
+        ax.imshow(image, extent=(i * width, i * width + image.shape[1], image.shape[0], 0))
+        ax.text(i * width + image.shape[1] / 2, height * 1.25, str(label), ha="center",
+                fontsize=6)
+
+
+def _literal(text: str) -> str:
+    """Dataset text shown as written: `$` would otherwise start matplotlib mathtext."""
+    return str(text).replace("$", r"\$")
+
+
+def _spread(n: int, k: int) -> list[int]:
+    """At most k indices spread evenly over range(n), first and last included."""
+    if n <= k:
+        return list(range(n))
+    return sorted(set(np.linspace(0, n - 1, k).round().astype(int).tolist()))
+
+
+def _shrink(frame: np.ndarray) -> np.ndarray:
+    image = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    image.thumbnail((THUMBNAIL_PX, THUMBNAIL_PX))
+    return np.asarray(image)
+
+
+def plot_voc_histogram(
+    vocs: Sequence[float],
+    labels: Sequence[bool | None] | None = None,
+    path: str | Path | None = None,
+    *,
+    threshold: float | None = None,
+    title: str | None = None,
+) -> bytes:
+    """VOC distribution, split into labelled successes and failures when labels exist.
+
+    The paper's point is that successes and failures separate in VOC; overlaid
+    histograms on shared bins show how well, and the threshold line where the cut falls.
+    """
+    v = np.asarray(vocs, dtype=float)
+    fig = Figure(figsize=(5, 3.5), layout="constrained")
+    ax = fig.add_subplot()
+    bins = np.linspace(-1, 1, 21)
+    groups = {"all episodes": v}
+    if labels is not None and any(label is not None for label in labels):
+        lab = list(labels)
+        groups = {
+            "success": v[[x is True for x in lab]],
+            "failure": v[[x is False for x in lab]],
+            "unlabelled": v[[x is None for x in lab]],
+        }
+    colors = {"success": "tab:green", "failure": "tab:red", "unlabelled": "grey",
+              "all episodes": "tab:blue"}
+    for name, values in groups.items():
+        if len(values):
+            ax.hist(values, bins=bins, alpha=0.55, color=colors[name], label=f"{name} ({len(values)})")
+    if threshold is not None:
+        ax.axvline(threshold, color="black", linestyle="--", linewidth=1, label=f"threshold {threshold:g}")
+    ax.set_xlabel("VOC")
+    ax.set_ylabel("episodes")
+    ax.set_xlim(-1.05, 1.05)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(_literal(title), fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_ranking(
+    names: Sequence[str],
+    means: Sequence[float],
+    lows: Sequence[float],
+    highs: Sequence[float],
+    path: str | Path | None = None,
+    *,
+    title: str | None = "mean VOC per dataset (95% bootstrap interval)",
+) -> bytes:
+    """Horizontal bars, best dataset on top, with interval whiskers: the paper's OXE ranking."""
+    order = np.argsort(np.asarray(means, dtype=float))
+    fig = Figure(figsize=(7, 1.2 + 0.35 * len(names)), layout="constrained")
+    ax = fig.add_subplot()
+    m = np.asarray(means, dtype=float)[order]
+    lo = np.asarray(lows, dtype=float)[order]
+    hi = np.asarray(highs, dtype=float)[order]
+    y = np.arange(len(order))
+    ax.barh(y, m, xerr=np.vstack([m - lo, hi - m]), color="tab:blue", alpha=0.8, capsize=3)
+    ax.set_yticks(y, [_literal(names[i]) for i in order], fontsize=8)
+    ax.axvline(0, color="black", linewidth=0.8)
+    ax.set_xlim(min(-0.1, float(np.nanmin(lo, initial=0)) - 0.05), 1.05)
+    ax.set_xlabel("VOC")
+    ax.grid(axis="x", alpha=0.3)
+    if title:
+        ax.set_title(_literal(title), fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_roc(
+    false_positive_rates: Sequence[float],
+    true_positive_rates: Sequence[float],
+    path: str | Path | None = None,
+    *,
+    auroc: float | None = None,
+    title: str | None = "success detection ROC (score = VOC)",
+) -> bytes:
+    """The ROC curve with the chance diagonal; the legend carries the AUROC."""
+    fig = Figure(figsize=(4.2, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    label = "ROC" if auroc is None or math.isnan(auroc) else f"ROC (AUROC {auroc:.3f})"
+    ax.plot(false_positive_rates, true_positive_rates, marker="o", markersize=3, label=label)
+    ax.plot([0, 1], [0, 1], linestyle="--", color="grey", linewidth=1, label="chance")
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_aspect("equal")
+    ax.legend(loc="lower right", fontsize=8)
+    if title:
+        ax.set_title(_literal(title), fontsize=10)
+    return _finish(fig, path)
+
+
+def _finish(fig: Figure, path: str | Path | None) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    data = buffer.getvalue()
+    if path is not None:
+        path = Path(path)
+        if path.suffix.lower() in ("", ".png"):
+            path.write_bytes(data)
+        else:  # .pdf, .svg, .jpg: the format the file name asks for
+            fig.savefig(path, dpi=110)
+    return data

@@ -1,0 +1,332 @@
+"""The run directory: what `gvl score` writes and every application reads.
+
+```
+RUN_DIR/
+  config.json            the command's settings (no secrets)
+  episodes.jsonl         one line per finished episode, appended and fsynced (the resume journal)
+  episodes.parquet       the same rows as a table, rewritten when a run finishes
+  frame_signals.parquet  lerobot.frame_signals v1: index, episode_index, frame_index, gvl_progress
+  summary.json           counts, mean VOC, tokens, cost, wall time
+```
+
+The journal is the truth: a row is appended and fsynced the moment its episode
+finishes, so `kill -9` loses at most the episodes in flight, and a restart skips every
+episode already journaled. A torn last line (the kill landed mid-write) is cut off
+before appending. The Parquet files and the summary are derived from the journal and
+rewritten at the end, streaming it in episode order (memory stays flat in the number
+of episodes: only byte offsets are held).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from gvl.errors import InputError
+from gvl.runs.frame_signals import GVL_PROGRESS, FrameSignalsWriter, episode_table, interpolate_to_frames
+from gvl.types import FAILED_STATUSES, Prediction, Trajectory
+
+CONFIG = "config.json"
+JOURNAL = "episodes.jsonl"
+EPISODES = "episodes.parquet"
+FRAME_SIGNALS = "frame_signals.parquet"
+SUMMARY = "summary.json"
+SIGNAL = "gvl_progress"
+
+_ATTEMPT = pa.struct([("number", pa.int64()), ("outcome", pa.string()), ("detail", pa.string()),
+                      ("cached", pa.bool_()), ("seconds", pa.float64())])
+EPISODE_SCHEMA = pa.schema([
+    ("episode_index", pa.int64()), ("episode_id", pa.string()), ("dataset", pa.string()), ("source", pa.string()),
+    ("task", pa.string()), ("status", pa.string()), ("voc", pa.float64()), ("coverage", pa.float64()),
+    ("num_attempts", pa.int64()), ("attempts", pa.list_(_ATTEMPT)), ("input_tokens", pa.int64()),
+    ("output_tokens", pa.int64()), ("cost", pa.float64()), ("model", pa.string()), ("estimator", pa.string()),
+    ("frame_indices", pa.list_(pa.int64())), ("values", pa.list_(pa.float64())),
+    ("uncertainty", pa.list_(pa.float64())), ("descriptions", pa.list_(pa.string())),
+    ("num_frames_total", pa.int64()), ("fps", pa.float64()), ("success", pa.bool_()), ("error", pa.string()),
+    ("seconds", pa.float64()), ("metadata", pa.string()),
+])
+
+
+# --------------------------------------------------------------------------- rows (pure)
+
+
+def _plain(value: Any) -> Any:
+    """JSON-safe metadata: numpy scalars to Python, anything else odd to its string."""
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return str(value)
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or math.isnan(x) else float(x)
+
+
+def _identity(trajectory: Trajectory) -> dict[str, Any]:
+    meta = dict(trajectory.metadata)
+    return {
+        "episode_index": int(meta.get("episode_index", 0)),
+        "episode_id": trajectory.id,
+        "dataset": meta.get("dataset"),
+        "source": meta.get("source"),
+        "task": trajectory.task,
+        "fps": trajectory.fps,
+        "success": meta.get("success"),
+        "metadata": _plain({k: v for k, v in meta.items()
+                            if k not in ("episode_index", "dataset", "source", "success")}),
+    }
+
+
+def episode_row(trajectory: Trajectory, prediction: Prediction, seconds: float | None = None) -> dict[str, Any]:
+    """One episode's result as a plain JSON-able row (the journal line and the Parquet row)."""
+    row = _identity(trajectory)
+    row.update({
+        "status": prediction.status,
+        "voc": _finite(prediction.voc),
+        "coverage": prediction.coverage,
+        "num_attempts": len(prediction.attempts),
+        "attempts": [{"number": a.number, "outcome": a.outcome, "detail": a.detail, "cached": a.cached,
+                      "seconds": round(a.seconds, 4)} for a in prediction.attempts],
+        "input_tokens": prediction.usage.input_tokens,
+        "output_tokens": prediction.usage.output_tokens,
+        "cost": prediction.cost,
+        "model": prediction.model,
+        "estimator": prediction.estimator,
+        "frame_indices": [int(i) for i in prediction.frame_indices],
+        "values": [_finite(v) for v in prediction.values],
+        "uncertainty": None if prediction.uncertainty is None else [_finite(u) for u in prediction.uncertainty],
+        "descriptions": list(prediction.descriptions),
+        "num_frames_total": prediction.num_frames_total if prediction.num_frames_total is not None else len(trajectory),
+        "error": None if prediction.ok else _error_text(prediction),
+        "seconds": None if seconds is None else round(seconds, 4),
+    })
+    return row
+
+
+def _error_text(prediction: Prediction) -> str:
+    details = [a.detail for a in prediction.attempts if a.detail]
+    return (details[-1] if details else prediction.status)[:500]
+
+
+def error_row(trajectory: Trajectory, message: str, estimator: str, model: str | None,
+              seconds: float | None = None) -> dict[str, Any]:
+    """The row of an episode that failed before or outside the estimator (bad file, a bug)."""
+    row = _identity(trajectory)
+    num_frames = None
+    try:
+        num_frames = len(trajectory)
+    except Exception:  # the very failure being recorded may be an unreadable source
+        pass
+    row.update({"status": "error", "voc": None, "coverage": 0.0, "num_attempts": 0, "attempts": [],
+                "input_tokens": 0, "output_tokens": 0, "cost": None, "model": model, "estimator": estimator,
+                "frame_indices": [], "values": [], "uncertainty": None, "descriptions": [],
+                "num_frames_total": num_frames, "error": message[:500],
+                "seconds": None if seconds is None else round(seconds, 4)})
+    return row
+
+
+def summarize(rows: Iterator[Mapping[str, Any]]) -> dict[str, Any]:
+    """Counts by status, mean VOC (over answered episodes, and counting failures as -1), tokens, cost."""
+    counts: dict[str, int] = {}
+    vocs: list[float] = []
+    penalised: list[float] = []
+    tokens_in = tokens_out = 0
+    cost = 0.0
+    priced = False
+    for row in rows:
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+        voc = row.get("voc")
+        if row["status"] not in FAILED_STATUSES and voc is not None:
+            vocs.append(voc)
+            penalised.append(voc)
+        else:
+            penalised.append(-1.0)
+        tokens_in += row.get("input_tokens") or 0
+        tokens_out += row.get("output_tokens") or 0
+        if row.get("cost") is not None:
+            cost += row["cost"]
+            priced = True
+    total = sum(counts.values())
+    return {
+        "episodes": total,
+        "statuses": dict(sorted(counts.items())),
+        "failed": sum(n for s, n in counts.items() if s in FAILED_STATUSES),
+        "mean_voc": float(np.mean(vocs)) if vocs else None,
+        "mean_voc_failures_as_minus_one": float(np.mean(penalised)) if penalised else None,
+        "input_tokens": tokens_in,
+        "output_tokens": tokens_out,
+        "cost": cost if priced else None,
+    }
+
+
+# --------------------------------------------------------------------------- the directory
+
+
+class RunStore:
+    """One run directory. `append` is thread-safe; `finalize` writes the derived files.
+
+    Opening an existing directory resumes it, provided its `config.json` names the same
+    run (`identity` keys: source, estimator, model, settings that change the answers);
+    otherwise it is refused rather than silently mixing two runs.
+    """
+
+    def __init__(self, root: str | Path, config: Mapping[str, Any], identity: tuple[str, ...] = ()):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.config = _plain(dict(config))
+        self._lock = threading.Lock()
+        config_path = self.root / CONFIG
+        if config_path.exists():
+            old = json.loads(config_path.read_text())
+            changed = [k for k in identity if old.get(k) != self.config.get(k)]
+            if changed:
+                raise InputError(
+                    f"{self.root} holds a run with other settings ({', '.join(changed)} differ); "
+                    "use another --output or delete that folder")
+        _write_atomic(config_path, json.dumps(self.config, indent=2, sort_keys=True))
+        self.journal = self.root / JOURNAL
+        self._offsets = self._recover()
+        self._file = open(self.journal, "ab")
+
+    def _recover(self) -> dict[int, int]:
+        """Byte offset of each journaled episode's line; cuts a torn last line."""
+        offsets: dict[int, int] = {}
+        if not self.journal.exists():
+            return offsets
+        good_end = 0
+        with open(self.journal, "rb") as f:
+            while True:
+                start = f.tell()
+                line = f.readline()
+                if not line:
+                    break
+                try:
+                    if not line.endswith(b"\n"):
+                        raise ValueError("torn line")
+                    offsets[int(json.loads(line)["episode_index"])] = start
+                except (ValueError, KeyError):
+                    break
+                good_end = f.tell()
+        if good_end != self.journal.stat().st_size:
+            with open(self.journal, "r+b") as f:
+                f.truncate(good_end)
+        return offsets
+
+    @property
+    def finished(self) -> frozenset[int]:
+        with self._lock:
+            return frozenset(self._offsets)
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        """Journal one finished episode: on disk (fsynced) before this returns."""
+        line = (json.dumps(_plain(dict(row)), allow_nan=False, separators=(",", ":")) + "\n").encode()
+        with self._lock:
+            episode = int(row["episode_index"])
+            if episode in self._offsets:
+                raise ValueError(f"episode {episode} is already in {self.journal}")
+            offset = self._file.tell()
+            self._file.write(line)
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._offsets[episode] = offset
+
+    def rows(self) -> Iterator[dict[str, Any]]:
+        """Journaled rows in episode order, read one at a time."""
+        with self._lock:
+            offsets = sorted(self._offsets.items())
+        with open(self.journal, "rb") as f:
+            for _, offset in offsets:
+                f.seek(offset)
+                yield json.loads(f.readline())
+
+    def close(self) -> None:
+        with self._lock:
+            self._file.close()
+
+    def finalize(self, extra_summary: Mapping[str, Any] | None = None, provenance: Mapping[str, Any] | None = None) -> dict:
+        """Write episodes.parquet, frame_signals.parquet and summary.json from the journal."""
+        write_episodes_parquet(self.rows(), self.root / EPISODES)
+        write_run_frame_signals(self.rows, self.root / FRAME_SIGNALS, provenance or {"config": self.config})
+        summary = {**summarize(self.rows()), **_plain(dict(extra_summary or {}))}
+        _write_atomic(self.root / SUMMARY, json.dumps(summary, indent=2, sort_keys=True))
+        return summary
+
+
+def write_episodes_parquet(rows: Iterator[Mapping[str, Any]], path: Path, batch: int = 256) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with pq.ParquetWriter(tmp, EPISODE_SCHEMA) as writer:
+        buffer: list[dict] = []
+        for row in rows:
+            buffer.append({**row, "metadata": json.dumps(row.get("metadata") or {}, sort_keys=True)})
+            if len(buffer) >= batch:
+                writer.write_table(pa.Table.from_pylist(buffer, schema=EPISODE_SCHEMA))
+                buffer = []
+        writer.write_table(pa.Table.from_pylist(buffer, schema=EPISODE_SCHEMA))
+    os.replace(tmp, path)
+
+
+def write_run_frame_signals(rows: Callable[[], Iterator[Mapping[str, Any]]], path: Path,
+                            provenance: Mapping[str, Any]) -> None:
+    """Every frame of every journaled episode, `gvl_progress` interpolated between sampled frames.
+
+    A frame's global `index` is the dataset's own (`index_offset` from a LeRobot source),
+    else the running count of frames over the episodes in order.
+    """
+    # Two passes over `rows()`: the episode selection heads the file, the frames follow.
+    selection = [span[0] for span in _episode_spans(rows())]
+    writer = FrameSignalsWriter(path, {SIGNAL: GVL_PROGRESS}, provenance, selection)
+    try:
+        for episode, offset, n, frames, values in _episode_spans(rows()):
+            writer.write_episode(episode_table(episode, offset, {SIGNAL: interpolate_to_frames(frames, values, n)}))
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close()
+
+
+def _episode_spans(rows: Iterator[Mapping[str, Any]]) -> Iterator[tuple[int, int, int, list, list]]:
+    running = 0
+    for row in rows:
+        n = int(row.get("num_frames_total") or 0)
+        if n <= 0:
+            continue
+        offset = (row.get("metadata") or {}).get("index_offset")
+        offset = running if offset is None else int(offset)
+        yield int(row["episode_index"]), offset, n, row.get("frame_indices") or [], row.get("values") or []
+        running = offset + n
+
+
+def read_rows(run_dir: str | Path) -> Iterator[dict[str, Any]]:
+    """The episode rows of a run directory, in episode order (from the journal, complete or not)."""
+    journal = Path(run_dir) / JOURNAL
+    if not journal.exists():
+        raise InputError(f"{run_dir}: not a gvl run directory (no {JOURNAL})")
+    latest: dict[int, dict] = {}
+    with open(journal, "rb") as f:
+        for line in f:
+            if line.endswith(b"\n"):
+                row = json.loads(line)
+                latest[int(row["episode_index"])] = row
+    for episode in sorted(latest):
+        yield latest[episode]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)

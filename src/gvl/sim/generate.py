@@ -1,0 +1,191 @@
+"""A labelled set of simulated episodes, written as a LeRobot dataset plus a manifest.
+
+The dataset goes through gvl's own LeRobot writer so every loader that reads LeRobot
+reads it; the manifest (`manifest.jsonl`, one line per episode) carries what LeRobot has
+no field for: the kind of episode, the simulator's success label and the seed. It is
+also a labels file for `gvl detect --labels`.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+import zlib
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from gvl.errors import InputError
+from gvl.sim import require_sim
+from gvl.sim.policies import KINDS
+from gvl.sim.render import DEFAULT_CAMERAS, DEFAULT_SIZE
+from gvl.sim.rollout import CONTROL_HZ, Scene, SimEpisode, rollout
+from gvl.sim.tasks import DEFAULT_TASKS, get_tasks
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "manifest.jsonl"
+SUMMARY = "generation.json"
+CAMERA_KEY = "observation.images.{}"
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """Everything that decides the episodes: the same config gives the same dataset."""
+
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    kinds: tuple[str, ...] = KINDS
+    episodes_per_kind: int = 3
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS
+    size: int = DEFAULT_SIZE
+    seed: int = 0
+    horizon: int = 150  # control steps; the experts finish most tasks in 50-100
+    frame_stride: int = 4  # render every 4th step: 20 frames/s
+    hold_steps: int = 8  # steps an episode continues after success, as a demonstrator pauses
+
+    def validate(self) -> None:
+        get_tasks(self.tasks)
+        unknown = [k for k in self.kinds if k not in KINDS]
+        if unknown:
+            raise InputError(f"unknown episode kind(s) {', '.join(unknown)}; known: {', '.join(KINDS)}")
+        if "wrong-task" in self.kinds and len(set(self.tasks)) < 2:
+            raise InputError("the wrong-task kind needs at least two tasks")
+        if CONTROL_HZ % self.frame_stride:
+            raise InputError(f"frame stride must divide {CONTROL_HZ} (integer frames/s), got {self.frame_stride}")
+        if self.episodes_per_kind < 1 or self.size < 16 or not 1 <= self.horizon <= 500 or not self.cameras:
+            raise InputError("need episodes per kind >= 1, size >= 16, 1 <= horizon <= 500 and a camera")
+
+    @property
+    def fps(self) -> int:
+        return CONTROL_HZ // self.frame_stride
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    task: str
+    kind: str
+    repeat: int
+    seed: int
+
+
+def episode_seed(base: int, task: str, kind: str, repeat: int) -> int:
+    """A seed that depends only on (base, task, kind, repeat), not on which others are generated."""
+    sequence = np.random.SeedSequence([base, zlib.crc32(task.encode()), zlib.crc32(kind.encode()), repeat])
+    return int(sequence.generate_state(1)[0])
+
+
+def plan_episodes(config: GenerationConfig) -> list[EpisodeSpec]:
+    return [EpisodeSpec(task, kind, r, episode_seed(config.seed, task, kind, r))
+            for task in config.tasks for kind in config.kinds for r in range(config.episodes_per_kind)]
+
+
+@dataclass
+class GenerationResult:
+    """What was written, for the CLI and the demo to report."""
+
+    root: Path
+    records: list[dict] = field(default_factory=list)  # manifest rows
+    errors: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+    frames_rendered: int = 0
+
+    def success_rate_by_kind(self) -> dict[str, tuple[int, int]]:
+        """kind -> (successes, episodes)."""
+        total, good = Counter(r["kind"] for r in self.records), Counter(r["kind"] for r in self.records if r["success"])
+        return {kind: (good[kind], total[kind]) for kind in total}
+
+
+def simulate(config: GenerationConfig) -> Iterator[tuple[EpisodeSpec, SimEpisode | Exception]]:
+    """Each planned episode, rendered, in order; a failed rollout yields its exception instead."""
+    tasks = {t.name: t for t in get_tasks(config.tasks)}
+    specs = plan_episodes(config)
+    for name, task in tasks.items():
+        others = [t for other, t in tasks.items() if other != name]
+        mine = [spec for spec in specs if spec.task == name]
+        try:
+            scene = Scene(task, config.cameras, config.size)
+        except Exception as exc:
+            log.warning("task %s: could not build its scene: %s", name, exc)
+            yield from ((spec, exc) for spec in mine)
+            continue
+        with scene:
+            for spec in mine:
+                try:
+                    episode: SimEpisode | Exception = rollout(
+                        scene, spec.kind, spec.seed, other_tasks=others, horizon=config.horizon,
+                        frame_stride=config.frame_stride, hold_steps=config.hold_steps)
+                except Exception as exc:  # one unstable simulation must not lose the rest of the set
+                    log.warning("episode %s/%s #%d failed: %s", spec.task, spec.kind, spec.repeat, exc)
+                    episode = exc
+                yield spec, episode
+
+
+def manifest_row(index: int, spec: EpisodeSpec, episode: SimEpisode, config: GenerationConfig) -> dict:
+    return {
+        "episode_index": index, "task": episode.task, "instruction": episode.instruction, "kind": episode.kind,
+        "success": episode.success, "seed": episode.seed, "repeat": spec.repeat, "num_frames": len(episode),
+        "num_steps": episode.num_steps, "first_success_step": episode.first_success_step,
+        "cameras": [CAMERA_KEY.format(c) for c in config.cameras], "fps": episode.fps, "detail": episode.detail,
+    }
+
+
+def generate_dataset(out: str | Path, config: GenerationConfig,
+                     on_episode: Callable[[EpisodeSpec, SimEpisode | Exception], None] | None = None
+                     ) -> GenerationResult:
+    """Simulate the planned episodes and write them to `out` (which must not hold a dataset yet)."""
+    from gvl.sources.lerobot_writer import EpisodeData, write_lerobot_dataset
+
+    require_sim()
+    config.validate()
+    root = Path(out)
+    if (root / "meta" / "info.json").exists() or (root / MANIFEST).exists():
+        raise InputError(f"{root}: already holds a generated dataset; choose another --out or delete it")
+    result = GenerationResult(root)
+    started = time.perf_counter()
+
+    def episodes() -> Iterator[EpisodeData]:
+        for spec, episode in simulate(config):
+            if on_episode:
+                on_episode(spec, episode)
+            if isinstance(episode, Exception):
+                result.errors.append({"task": spec.task, "kind": spec.kind, "repeat": spec.repeat,
+                                      "seed": spec.seed, "error": f"{type(episode).__name__}: {episode}"})
+                continue
+            result.records.append(manifest_row(len(result.records), spec, episode, config))
+            result.frames_rendered += len(episode) * len(config.cameras)
+            yield EpisodeData(
+                frames={CAMERA_KEY.format(c): episode.frames[c] for c in config.cameras},
+                task=episode.instruction,
+                features={"observation.state": episode.state, "next.reward": episode.reward,
+                          "next.success": episode.step_success},
+            )
+
+    root.mkdir(parents=True, exist_ok=True)
+    write_lerobot_dataset(root, episodes(), config.fps, robot_type="sawyer")
+    result.seconds = time.perf_counter() - started
+    with open(root / MANIFEST, "w") as f:
+        for row in result.records:
+            f.write(json.dumps(row) + "\n")
+    (root / SUMMARY).write_text(json.dumps({
+        "config": asdict(config), "episodes": len(result.records), "errors": result.errors,
+        "success_by_kind": {k: {"successes": s, "episodes": n} for k, (s, n) in result.success_rate_by_kind().items()},
+        "seconds": round(result.seconds, 1), "frames_rendered": result.frames_rendered,
+    }, indent=2))
+    return result
+
+
+def read_manifest(root: str | Path) -> list[dict]:
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise InputError(f"{path}: no manifest (not a dataset made by `gvl sim generate`)")
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as exc:
+                raise InputError(f"{path}:{number}: not JSON ({exc})") from exc
+    return rows

@@ -1,0 +1,119 @@
+"""Datasets of many episodes: one `open_dataset` for every layout, chosen by what the path is.
+
+A dataset is a list of episode indices and a way to open one episode as a `Trajectory`
+when it is needed. Iterating opens episodes one at a time and decodes nothing (frames
+are read by the estimator), so a million-episode dataset costs a list of integers.
+`open_args` reopen the same dataset in another process (a Ray worker).
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+from gvl.errors import InputError
+from gvl.types import Trajectory
+
+CameraLayout = str  # "row" | "grid": how several cameras are tiled into one image
+
+
+def parse_episodes(spec: str | Sequence[int] | None, available: Sequence[int]) -> list[int]:
+    """The selected episode indices, in order: `0:100` (a half-open range), `3,7,9`, `0:10,50:60`, `5`.
+
+    `available` are the dataset's episode indices (sorted). A range is clipped to them; a
+    single index that does not exist is an error, since the user named it.
+    """
+    if spec is None:
+        return list(available)
+    present = set(available)
+    if not isinstance(spec, str):
+        missing = [i for i in spec if i not in present]
+        if missing:
+            raise InputError(f"episodes {missing[:10]} are not in the dataset ({len(present)} episodes)")
+        return list(dict.fromkeys(int(i) for i in spec))
+    chosen: list[int] = []
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        match = re.fullmatch(r"(-?\d*):(-?\d*)", part)
+        if match:
+            lo = int(match[1]) if match[1] else min(present, default=0)
+            hi = int(match[2]) if match[2] else max(present, default=-1) + 1
+            chosen.extend(i for i in available if lo <= i < hi)
+        elif re.fullmatch(r"\d+", part):
+            if int(part) not in present:
+                raise InputError(f"episode {part} is not in the dataset ({len(present)} episodes)")
+            chosen.append(int(part))
+        else:
+            raise InputError(f"--episodes {spec!r}: expected ranges like 0:100 or lists like 3,7,9")
+    return list(dict.fromkeys(chosen))
+
+
+class EpisodeDataset:
+    """Base of the dataset sources: selection, length, lazy iteration, reopening."""
+
+    name: str
+    source: str
+
+    def __init__(self, available: Sequence[int], episodes: str | Sequence[int] | None, open_args: dict[str, Any]):
+        self.indices = parse_episodes(episodes, available)
+        self.open_args = open_args
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self) -> Iterator[Trajectory]:
+        for index in self.indices:
+            yield self.episode(index)
+
+    def episode(self, index: int) -> Trajectory:
+        """Episode `index` (a dataset index, not a position in the selection)."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.source!r}, {len(self)} episodes)"
+
+
+def open_dataset(
+    source: str | Path,
+    *,
+    episodes: str | Sequence[int] | None = None,
+    cameras: Sequence[str] | None = None,
+    camera_layout: CameraLayout = "row",
+    task: str | None = None,
+) -> EpisodeDataset:
+    """The episodes at `source`: a LeRobot dataset folder (or a hub repo id), an HDF5 file or
+    folder of them (ALOHA/ACT, robomimic), an RLDS/TFDS builder folder, or a manifest
+    (.csv/.jsonl). `cameras` picks camera keys (several are tiled per `camera_layout`);
+    `task` overrides the task text where the source has none.
+    """
+    path = Path(str(source)).expanduser()
+    options: dict[str, Any] = {"episodes": episodes, "cameras": list(cameras) if cameras else None,
+                               "camera_layout": camera_layout, "task": task}
+    if path.is_file() and path.suffix.lower() in (".csv", ".jsonl"):
+        from gvl.sources.manifest import ManifestDataset
+
+        return ManifestDataset(path, **options)
+    if (path.is_file() and path.suffix.lower() in (".hdf5", ".h5")) or (path.is_dir() and _has_hdf5(path)):
+        from gvl.sources.hdf5 import HDF5Dataset
+
+        return HDF5Dataset(path, **options)
+    if path.is_dir() and (path / "meta" / "info.json").is_file():
+        from gvl.sources.lerobot import LeRobotEpisodes
+
+        return LeRobotEpisodes(path, **options)
+    if path.is_dir() and (path / "dataset_info.json").is_file() or (path.is_dir() and any(path.glob("*/dataset_info.json"))):
+        from gvl.sources.rlds import RLDSDataset
+
+        return RLDSDataset(path, **options)
+    if not path.exists() and re.fullmatch(r"[\w.-]+/[\w.-]+", str(source)):
+        from gvl.sources.lerobot import LeRobotEpisodes, download_hub_dataset
+
+        return LeRobotEpisodes(download_hub_dataset(str(source)), **options)
+    if not path.exists():
+        raise InputError(f"{source}: no such file or folder (nor a hub repo id)")
+    raise InputError(
+        f"{source}: not a dataset gvl can read: expected a LeRobot folder (meta/info.json), .hdf5/.h5 "
+        "file(s), an RLDS builder folder (dataset_info.json) or a manifest (.csv, .jsonl)")
+
+
+def _has_hdf5(folder: Path) -> bool:
+    return any(p.suffix.lower() in (".hdf5", ".h5") for p in folder.iterdir() if p.is_file())

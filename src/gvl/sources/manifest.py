@@ -1,0 +1,102 @@
+"""A manifest of episodes: a CSV or JSONL file, one row per video or image folder.
+
+Columns: `path` (a video file or a folder of frames, relative to the manifest's folder
+unless absolute), `task`, and optionally `success` (a label: true/false, 1/0, yes/no),
+`dataset` (to rank several datasets in one run), `id` and `fps`. Rows are checked when
+the manifest is opened, so a typo fails before any money is spent; frames are opened
+only when an episode is scored.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+from gvl.errors import InputError
+from gvl.sources.datasets import EpisodeDataset
+from gvl.types import Trajectory
+
+_TRUE = {"1", "true", "yes", "y", "success", "t"}
+_FALSE = {"0", "false", "no", "n", "failure", "fail", "f"}
+
+
+class Entry(NamedTuple):
+    path: str
+    task: str | None
+    success: bool | None
+    dataset: str | None
+    id: str | None
+    fps: float | None
+
+
+def parse_success(value: Any, where: str) -> bool | None:
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    raise InputError(f"{where}: success label {value!r} is not true/false, 1/0 or yes/no")
+
+
+def read_manifest(path: Path) -> list[Entry]:
+    """The manifest's rows, checked (a missing path column or a bad label names the line)."""
+    try:
+        if path.suffix.lower() == ".jsonl":
+            with open(path) as f:
+                records = [(n, json.loads(line)) for n, line in enumerate(f, 1) if line.strip()]
+        else:
+            with open(path, newline="") as f:
+                records = list(enumerate(csv.DictReader(f), 2))
+    except (OSError, ValueError, csv.Error) as exc:
+        raise InputError(f"{path}: unreadable manifest ({exc})") from exc
+    entries = []
+    for line, record in records:
+        where = f"{path} line {line}"
+        if not isinstance(record, dict) or not record.get("path"):
+            raise InputError(f"{where}: no `path`")
+        fps = record.get("fps")
+        entries.append(Entry(
+            str(record["path"]), (record.get("task") or None), parse_success(record.get("success"), where),
+            record.get("dataset") or None, record.get("id") or None, float(fps) if fps not in (None, "") else None,
+        ))
+    if not entries:
+        raise InputError(f"{path}: the manifest has no rows")
+    return entries
+
+
+class ManifestDataset(EpisodeDataset):
+    """Episode i is row i of the manifest."""
+
+    def __init__(self, path: str | Path, *, episodes=None, cameras: Sequence[str] | None = None,
+                 camera_layout: str = "row", task: str | None = None):
+        self.path = Path(path)
+        self.source = str(self.path)
+        self.name = self.path.stem
+        self.task_override = task
+        self.entries = read_manifest(self.path)
+        for n, entry in enumerate(self.entries):
+            if not self._resolve(entry.path).exists():
+                raise InputError(f"{self.path} row {n}: {entry.path} does not exist")
+        super().__init__(range(len(self.entries)), episodes,
+                         {"source": self.source, "episodes": episodes, "task": task})
+
+    def _resolve(self, path: str) -> Path:
+        p = Path(path).expanduser()
+        return p if p.is_absolute() else self.path.parent / p
+
+    def episode(self, index: int) -> Trajectory:
+        from gvl.sources import load_trajectory
+
+        entry = self.entries[index]
+        trajectory = load_trajectory(
+            self._resolve(entry.path), task=entry.task or self.task_override, fps=entry.fps,
+            id=entry.id or f"{entry.dataset or self.name}/{Path(entry.path).stem}",
+            metadata={"episode_index": index, "dataset": entry.dataset or self.name, "success": entry.success,
+                      "path": entry.path},
+        )
+        return trajectory

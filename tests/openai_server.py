@@ -1,0 +1,269 @@
+"""A real local HTTP server speaking the OpenAI chat-completions wire format, for tests.
+
+Tests of anything that talks to an OpenAI-protocol model (the backend, the client, the
+GVL estimator, the conformance suite) run against this server when ../shared and its
+replay server are absent. It is a real socket on 127.0.0.1 (stdlib `http.server`, one
+thread per connection, port 0), so the official SDK, httpx and timeouts are exercised
+for real; nothing is patched.
+
+Use it through the fixture (import it into your test module, as with any fixture):
+
+    from tests.openai_server import openai_server, ok, error, hang, drop   # noqa: F401
+
+    def test_something(openai_server):
+        openai_server.enqueue(error(429, headers={"Retry-After": "2"}), ok("Frame 1: ... 40%"))
+        backend = OpenAIBackend("test-model", base_url=openai_server.base_url, api_key="sk-x")
+        ...
+        assert openai_server.count == 2
+        first = openai_server.requests[0]
+        first.body["model"], first.messages, first.images, first.headers["authorization"]
+
+API
+- `OpenAIServer(handler=None)`: `start()`/`stop()` or use it as a context manager;
+  `base_url` ("http://127.0.0.1:PORT/v1", for the SDK), `root`, `port`.
+- Replies: `enqueue(*replies)` queues scripted `Reply`s, served one per POST in order;
+  when the queue is empty `handler(request) -> Reply` answers (assign
+  `server.handler = ...` or pass it in). The default handler answers `ok("ok")`.
+- `Reply(status=200, body=dict|str|bytes, headers={}, delay=0.0, drop=False)`; helpers:
+  `ok(text, usage=(prompt, completion), finish_reason="stop", logprobs=None, model=None)`,
+  `error(status, message, headers=None)` (OpenAI's error JSON; e.g. 429 with
+  `{"Retry-After": "2"}` or `{"retry-after-ms": "1500"}`, 500, 401), `hang(seconds)`
+  (answers only after `seconds`: longer than a client's timeout, it is a timeout; the
+  wait ends early when the server stops), `drop()` (closes the connection without a
+  response: a connection error). `chat_completion(...)` builds the 200 JSON body alone.
+- Records: `requests` (a copy, in arrival order) of `ReceivedRequest(method, path,
+  headers, body, raw)`: `headers` lower-cased, `body` the parsed JSON, `raw` the bytes;
+  conveniences `messages`, `user_parts` (the last user message's content parts, in
+  order), `texts`, `images` (decoded bytes of every image_url data URL, in order).
+  `count` is the number of POSTs received: the proof of "zero network calls".
+- GET .../models lists one model, as OpenAI-protocol servers do.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any, Callable, Mapping
+
+import pytest
+
+
+@dataclass(frozen=True)
+class Reply:
+    status: int = 200
+    body: Any = None
+    headers: Mapping[str, str] = field(default_factory=dict)
+    delay: float = 0.0
+    drop: bool = False
+
+
+@dataclass(frozen=True)
+class ReceivedRequest:
+    method: str
+    path: str
+    headers: Mapping[str, str]
+    body: Any
+    raw: bytes
+
+    @property
+    def messages(self) -> list[dict]:
+        return list(self.body.get("messages", [])) if isinstance(self.body, dict) else []
+
+    @property
+    def user_parts(self) -> list[dict]:
+        users = [m for m in self.messages if m.get("role") == "user"]
+        content = users[-1]["content"] if users else []
+        return [{"type": "text", "text": content}] if isinstance(content, str) else list(content)
+
+    @property
+    def texts(self) -> list[str]:
+        return [p["text"] for p in self.user_parts if p.get("type") == "text"]
+
+    @property
+    def images(self) -> list[bytes]:
+        return [decode_data_url(p["image_url"]["url"]) for p in self.user_parts if p.get("type") == "image_url"]
+
+
+def decode_data_url(url: str) -> bytes:
+    header, _, data = url.partition(",")
+    if not header.startswith("data:") or not header.endswith(";base64"):
+        raise ValueError(f"not a base64 data URL: {url[:40]!r}")
+    return base64.b64decode(data, validate=True)
+
+
+def chat_completion(
+    text: str | None = "ok",
+    *,
+    usage: tuple[int, int] | None = (10, 5),
+    finish_reason: str = "stop",
+    logprobs: list[dict] | None = None,
+    model: str | None = None,
+    refusal: str | None = None,
+) -> dict:
+    """A chat.completion body; `logprobs` is OpenAI's `choices[0].logprobs.content` list."""
+    choice = {
+        "index": 0,
+        "message": {"role": "assistant", "content": text, "refusal": refusal},
+        "finish_reason": finish_reason,
+        "logprobs": None if logprobs is None else {"content": logprobs, "refusal": None},
+    }
+    body = {
+        "id": "chatcmpl-test", "object": "chat.completion", "created": int(time.time()),
+        "model": model or "test-model", "choices": [choice],
+    }
+    if usage is not None:
+        body["usage"] = {"prompt_tokens": usage[0], "completion_tokens": usage[1], "total_tokens": sum(usage)}
+    return body
+
+
+def ok(text: str | None = "ok", **options: Any) -> Reply:
+    return Reply(200, chat_completion(text, **options))
+
+
+def error(status: int, message: str = "scripted failure", headers: Mapping[str, str] | None = None) -> Reply:
+    kind = {429: "rate_limit_error", 401: "authentication_error"}.get(status, "server_error" if status >= 500 else "invalid_request_error")
+    return Reply(status, {"error": {"message": message, "type": kind, "param": None, "code": None}}, headers or {})
+
+
+def hang(seconds: float, then: Reply | None = None) -> Reply:
+    base = then or ok()
+    return Reply(base.status, base.body, base.headers, delay=seconds)
+
+
+def drop() -> Reply:
+    return Reply(drop=True)
+
+
+def _default_handler(request: ReceivedRequest) -> Reply:
+    return ok("ok", model=request.body.get("model") if isinstance(request.body, dict) else None)
+
+
+class OpenAIServer:
+    def __init__(self, handler: Callable[[ReceivedRequest], Reply] | None = None):
+        self.handler = handler or _default_handler
+        self._queue: list[Reply] = []
+        self._requests: list[ReceivedRequest] = []
+        self._lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._httpd: ThreadingHTTPServer | None = None
+        self._thread: threading.Thread | None = None
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self) -> "OpenAIServer":
+        self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), _make_handler(self))
+        self._httpd.daemon_threads = True
+        self._thread = threading.Thread(
+            target=self._httpd.serve_forever, kwargs={"poll_interval": 0.02}, name="openai-test-server", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stopping.set()
+        if self._httpd is not None:
+            self._httpd.shutdown()
+            self._httpd.server_close()
+            self._thread.join(timeout=5)
+            self._httpd = None
+
+    def __enter__(self) -> "OpenAIServer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def port(self) -> int:
+        return self._httpd.server_address[1]
+
+    @property
+    def root(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def base_url(self) -> str:
+        return f"{self.root}/v1"
+
+    # ---------------------------------------------------------------- script and records
+
+    def enqueue(self, *replies: Reply) -> None:
+        with self._lock:
+            self._queue.extend(replies)
+
+    @property
+    def requests(self) -> list[ReceivedRequest]:
+        with self._lock:
+            return list(self._requests)
+
+    @property
+    def count(self) -> int:
+        with self._lock:
+            return len(self._requests)
+
+    def _receive(self, request: ReceivedRequest) -> Reply:
+        with self._lock:
+            self._requests.append(request)
+            scripted = self._queue.pop(0) if self._queue else None
+        if scripted is not None:
+            return scripted
+        try:
+            return self.handler(request)
+        except Exception as exc:  # show a broken test handler as a server error, not a hang
+            return error(500, f"test handler raised {type(exc).__name__}: {exc}")
+
+
+def _make_handler(server: OpenAIServer) -> type[BaseHTTPRequestHandler]:
+    class Handler(BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def log_message(self, *args) -> None:
+            pass
+
+        def do_GET(self) -> None:
+            if self.path.rstrip("/").endswith("/models"):
+                return self._send(Reply(200, {"object": "list", "data": [{"id": "test-model", "object": "model"}]}))
+            self._send(error(404, f"no route {self.path}"))
+
+        def do_POST(self) -> None:
+            raw = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+            try:
+                body = json.loads(raw)
+            except ValueError:
+                body = None
+            headers = {k.lower(): v for k, v in self.headers.items()}
+            reply = server._receive(ReceivedRequest("POST", self.path, headers, body, raw))
+            if reply.delay and server._stopping.wait(reply.delay):
+                return self._drop()
+            if reply.drop:
+                return self._drop()
+            try:
+                self._send(reply)
+            except (BrokenPipeError, ConnectionResetError):  # the client gave up waiting
+                self.close_connection = True
+
+        def _drop(self) -> None:
+            self.close_connection = True
+
+        def _send(self, reply: Reply) -> None:
+            body = reply.body
+            data = body if isinstance(body, bytes) else (body if isinstance(body, str) else json.dumps(body)).encode()
+            self.send_response(reply.status)
+            headers = {"Content-Type": "application/json", **reply.headers}
+            for name, value in headers.items():
+                self.send_header(name, value)
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+
+    return Handler
+
+
+@pytest.fixture
+def openai_server():
+    """A started `OpenAIServer`, stopped after the test."""
+    with OpenAIServer() as server:
+        yield server

@@ -1,0 +1,129 @@
+"""The HTML report: self-contained, escaped, and rendered by a real browser (headless Chromium)."""
+from __future__ import annotations
+
+import base64
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from gvl.apps.report import build_report, episodes_to_show
+from gvl.apps.rundir import load_run
+from gvl.cli import main
+from tests.apps_runs import Episode, write_run
+
+HOSTILE_TASK = "<script>document.title='pwned'</script> stack <b>$5</b> cups & plates"
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def _frame_folder(folder: Path, n: int) -> Path:
+    folder.mkdir(parents=True)
+    for i in range(n):
+        image = np.zeros((48, 64, 3), dtype=np.uint8)
+        image[:, : 3 * i, 1] = 200  # a bar that grows with time
+        Image.fromarray(image).save(folder / f"frame_{i}.png")
+    return folder
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    frames = str(_frame_folder(tmp_path / "frames", 20))
+    episodes = [
+        Episode(np.linspace(0, 1, 8).tolist(), success=True, task=HOSTILE_TASK, num_frames=20, source=frames),
+        Episode([0, 0.5, 0.2, 0.6, 0.1, 0.3, 0.2, 0.4], success=False, num_frames=20, source=frames,
+                id="<img src=x onerror=alert(1)>"),
+        Episode(None, success=False, num_frames=20, source=frames),
+        Episode([0, 0.2, 0.4, 0.3, 0.8, 0.9, 1, 1], success=True, num_frames=20, source=str(tmp_path / "gone.mp4"),
+                dataset="other"),
+    ]
+    return write_run(tmp_path / "run", episodes, config={"source": frames, "estimator": "gvl", "model": "m"})
+
+
+def _images(html: str) -> list[bytes]:
+    return [base64.b64decode(m) for m in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)]
+
+
+def test_report_is_self_contained_and_escaped(run_dir):
+    html = build_report(load_run(run_dir))
+    assert "<script>" not in html and "onerror=alert" not in html.replace("onerror=alert(1)&gt;", "")
+    assert "&lt;script&gt;document.title=" in html and "&lt;img src=x onerror=alert(1)&gt;" in html
+    assert not re.search(r'(src|href)="(?!data:)', html)  # nothing fetched from anywhere
+    images = _images(html)
+    # ranking, histogram, ROC, and one curve per episode
+    assert len(images) == 3 + 4
+    for data in images:
+        assert Image.open(io.BytesIO(data)).format == "PNG"
+    assert "no thumbnails: frames could not be read" in html  # the episode whose video is gone
+    for table in ("ranking", "ranking-penalised", "detection", "sweep", "episodes", "config", "summary"):
+        assert f'<table id="{table}">' in html
+
+
+def test_report_thumbnails_come_from_the_source(run_dir):
+    run = load_run(run_dir)
+    asked = []
+
+    def reader(row, run):
+        asked.append(row["frame_indices"])
+        raise OSError("unavailable")
+
+    html = build_report(run, frame_reader=reader)
+    assert len(asked) == 4 and html.count("no thumbnails") == 4
+    # with frames the value-curve images are taller (two strips of thumbnails)
+    with_frames = [Image.open(io.BytesIO(b)).size[1] for b in _images(build_report(run))[3:]]
+    without = [Image.open(io.BytesIO(b)).size[1] for b in _images(html)[3:]]
+    assert sum(a > b for a, b in zip(with_frames, without)) == 3  # the three episodes whose frames exist
+
+
+def test_episodes_to_show_spreads_over_the_ranking():
+    rows = [{"voc": v, "status": "ok", "episode_index": i} for i, v in enumerate(np.linspace(-1, 1, 101))]
+    rows.append({"voc": None, "status": "error", "episode_index": 101})
+    shown = episodes_to_show(rows, 5)
+    assert [r["voc"] for r in shown] == pytest.approx([1, 0.5, 0, -0.5, -1])
+    assert episodes_to_show(rows[-3:], 5)[-1]["status"] == "error"
+
+
+def test_report_cli(run_dir, tmp_path, capsys):
+    out = tmp_path / "r.html"
+    assert main(["report", str(run_dir), "-o", str(out), "--max-episodes", "2"]) == 0
+    assert len(_images(out.read_text())) == 3 + 2
+    assert "report:" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed (apt-get install chromium)")
+def test_report_in_headless_chromium(run_dir, tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    report = tmp_path / "report.html"
+    assert main(["report", str(run_dir), "-o", str(report)]) == 0
+    shot = tmp_path / "report.png"
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1200, "height": 900})
+            page.goto(report.as_uri())
+            page.wait_for_load_state("load")
+            page.screenshot(path=str(shot), full_page=True)
+            title = page.title()
+            loaded = page.eval_on_selector_all("img", "els => els.map(e => e.complete && e.naturalWidth > 0)")
+            curves = page.locator("img.value-curve").count()
+            tables = page.eval_on_selector_all("table", "els => els.map(e => e.id)")
+            tasks = page.locator("p.task").all_inner_texts()
+            cell = page.locator("#episodes tbody tr").first.locator("td").nth(1).inner_text()
+            auroc = page.locator("#auroc").inner_text()
+            scripts = page.locator("script").count()
+        finally:
+            browser.close()
+    assert title == "gvl report: run"  # the task's script did not run
+    assert scripts == 0
+    assert len(loaded) == 7 and all(loaded)  # every plot decoded by the browser
+    assert curves == 4
+    assert {"ranking", "detection", "sweep", "episodes", "config"} <= set(tables)
+    assert HOSTILE_TASK in tasks[0].replace("task: ", "")  # shown as text, verbatim
+    assert cell == HOSTILE_TASK
+    assert auroc == "1.000"
+    size = Image.open(shot).size
+    assert size[0] == 1200 and size[1] > 2000
