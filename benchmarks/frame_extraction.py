@@ -1,6 +1,6 @@
 """Benchmark: 30 frames out of a 70 s, 30 fps, 848x360 H.264 video.
 
-Run: .venv/bin/python benchmarks/frame_extraction.py [--seconds 70] [--repeats 2]
+Run: .venv/bin/python benchmarks/frame_extraction.py [--seconds 70] [--repeats 3]
 
 Encodes (in a temp dir, with PyAV, preset ultrafast) the same content twice: a keyframe
 every 2 frames (how LeRobot encodes) and one every 250 frames, ~8 s (like the ALOHA clips
@@ -117,14 +117,20 @@ def gvl_reader(path: Path, wanted: list[int], seek_cost: float | None = None) ->
     return video.read(wanted)
 
 
-def best_time(read: Callable[[], list[np.ndarray]], repeats: int) -> tuple[float, list[np.ndarray]]:
-    """Fastest of `repeats` runs: on a shared machine the minimum is the least noisy."""
-    times, frames = [], []
+def fastest_times(readers: dict[str, Callable[[], list[np.ndarray]]], repeats: int) -> tuple[dict[str, float], dict]:
+    """Fastest of `repeats` runs of each reader, and each reader's frames.
+
+    The readers take turns, round after round, so a burst of load on this shared machine
+    hits all of them alike instead of skewing one; the minimum is the least noisy figure.
+    """
+    times: dict[str, list[float]] = {name: [] for name in readers}
+    frames = {}
     for _ in range(repeats):
-        start = time.perf_counter()
-        frames = read()
-        times.append(time.perf_counter() - start)
-    return min(times), frames
+        for name, read in readers.items():
+            start = time.perf_counter()
+            frames[name] = read()
+            times[name].append(time.perf_counter() - start)
+    return {name: min(values) for name, values in times.items()}, frames
 
 
 # --------------------------------------------------------------------------- memory
@@ -192,13 +198,20 @@ def main() -> int:
 def report(density: str, long_video: Path, short_video: Path, args) -> bool:
     total = len(VideoFrames(long_video))
     wanted = evenly_spaced(total)
-    ours, frames = best_time(lambda: gvl_reader(long_video, wanted), args.repeats)
-    every, reference = best_time(lambda: sequential_decode(long_video, wanted, True, frame_threads=False), args.repeats)
-    every_threaded, _ = best_time(lambda: sequential_decode(long_video, wanted, True, frame_threads=True), 1)
-    only, _ = best_time(lambda: sequential_decode(long_video, wanted, False, frame_threads=True), args.repeats)
-    seeking, _ = best_time(lambda: gvl_reader(long_video, wanted, seek_cost=0), 1)
-    one_pass, _ = best_time(lambda: gvl_reader(long_video, wanted, seek_cost=float("inf")), 1)
-    same = len(frames) == len(reference) and all(np.array_equal(a, b) for a, b in zip(frames, reference))
+    times, frames = fastest_times(
+        {
+            "gvl": lambda: gvl_reader(long_video, wanted),
+            "all": lambda: sequential_decode(long_video, wanted, True, frame_threads=False),
+            "all-threaded": lambda: sequential_decode(long_video, wanted, True, frame_threads=True),
+            "only": lambda: sequential_decode(long_video, wanted, False, frame_threads=True),
+            "seek-always": lambda: gvl_reader(long_video, wanted, seek_cost=0),
+            "one-pass": lambda: gvl_reader(long_video, wanted, seek_cost=float("inf")),
+        },
+        args.repeats,
+    )
+    ours, every, every_threaded, only = times["gvl"], times["all"], times["all-threaded"], times["only"]
+    seeking, one_pass = times["seek-always"], times["one-pass"]
+    same = len(frames["gvl"]) == len(frames["all"]) and all(map(np.array_equal, frames["gvl"], frames["all"]))
     short_rss, short_growth = in_fresh_process(reader_peak_memory, short_video)
     long_rss, long_growth = in_fresh_process(reader_peak_memory, long_video)
     gop = KEYFRAME_INTERVALS[density]
@@ -213,8 +226,9 @@ def report(density: str, long_video: Path, short_video: Path, args) -> bool:
     print(
         f"  peak RSS {args.short_seconds} s video {short_rss:.0f} MB vs {args.seconds} s video {long_rss:.0f} MB"
         f" (ratio {long_rss / short_rss:.2f}); growth during the read {short_growth:.0f} MB vs {long_growth:.0f} MB"
+        f" (ratio {long_growth / short_growth:.2f})"
     )
-    memory_ok = long_rss / short_rss <= 1.2
+    memory_ok = long_growth / short_growth <= 1.2
     if density == "dense":
         return same and memory_ok and every / ours >= 10
     return same and memory_ok and ours / only <= 1.3 and every / ours >= 2

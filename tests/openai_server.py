@@ -25,10 +25,11 @@ API
   when the queue is empty `handler(request) -> Reply` answers (assign
   `server.handler = ...` or pass it in). The default handler answers `ok("ok")`.
 - `Reply(status=200, body=dict|str|bytes, headers={}, delay=0.0, drop=False)`; helpers:
-  `ok(text, usage=(prompt, completion), finish_reason="stop", logprobs=None, model=None)`,
+  `ok(text, usage=(prompt, completion) | None, finish_reason="stop", logprobs=None,
+  model=None, refusal=None)` (text None: an empty answer),
   `error(status, message, headers=None)` (OpenAI's error JSON; e.g. 429 with
-  `{"Retry-After": "2"}` or `{"retry-after-ms": "1500"}`, 500, 401), `hang(seconds)`
-  (answers only after `seconds`: longer than a client's timeout, it is a timeout; the
+  `{"Retry-After": "2"}` or `{"retry-after-ms": "1500"}`, 500, 401), `hang(seconds, then=ok())`
+  (answers `then` only after `seconds`: longer than a client's timeout, it is a timeout; the
   wait ends early when the server stops), `drop()` (closes the connection without a
   response: a connection error). `chat_completion(...)` builds the 200 JSON body alone.
 - Records: `requests` (a copy, in arrival order) of `ReceivedRequest(method, path,

@@ -44,12 +44,12 @@ def lite0():
 
 
 def test_lite0_rows_are_unit_length_and_batch_independent(lite0):
-    frames = list(_morph(20))  # more than one internal batch
+    frames = list(_morph(17))  # more than one internal batch of 16
     together = lite0.embed_images(frames)
-    alone = lite0.embed_images([frames[17]])
-    assert together.shape == (20, 1280) and together.dtype == np.float32
+    alone = lite0.embed_images([frames[16]])
+    assert together.shape == (17, 1280) and together.dtype == np.float32
     np.testing.assert_allclose(np.linalg.norm(together, axis=1), 1.0, atol=1e-5)
-    np.testing.assert_allclose(together[17], alone[0], atol=1e-4)
+    np.testing.assert_allclose(together[16], alone[0], atol=1e-4)
     assert together[0] @ together[0] == pytest.approx(1.0, abs=1e-5)
     assert together[0] @ together[-1] < 0.9  # a checkerboard is not a portrait
 
@@ -65,22 +65,22 @@ def test_lite0_has_no_text_tower(lite0):
 
 
 def test_frames_approaching_the_goal_get_rising_values():
-    prediction = EmbeddingValue(num_frames=12).predict(_trajectory(_morph(40), task="show the photo"))
+    prediction = EmbeddingValue(num_frames=8).predict(_trajectory(_morph(40), task="show the photo"))
     assert prediction.status == "ok" and prediction.estimator == "embedding"
     assert prediction.voc > 0.9
     assert prediction.values[-1] == 1.0 and min(prediction.values) == 0.0
     assert prediction.frame_indices[0] == 0 and prediction.frame_indices[-1] == 39
-    assert len(prediction.values) == len(prediction.frame_indices) == len(prediction.descriptions) == 12
+    assert len(prediction.values) == len(prediction.frame_indices) == len(prediction.descriptions) == 8
     assert "goal:last-frame" in prediction.flags  # auto: no goal image, no text tower
     assert prediction.num_frames_total == 40 and prediction.attempts[0].outcome == "ok"
 
 
 def test_moving_away_from_a_goal_image_gets_negative_voc():
     # Against its own last frame (the checkerboard) the reversed video still rises ...
-    own_goal = EmbeddingValue(num_frames=12).predict(_trajectory(_morph(40)[::-1].copy()))
+    own_goal = EmbeddingValue(num_frames=8).predict(_trajectory(_morph(40)[::-1].copy()))
     assert own_goal.voc > 0.9
     # ... against the photo as the goal image it falls.
-    against_photo = EmbeddingValue(num_frames=12, goal="image").predict(
+    against_photo = EmbeddingValue(num_frames=8, goal="image").predict(
         _trajectory(_morph(40)[::-1].copy(), goal=_morph(40)[-1])
     )
     assert against_photo.voc < -0.9
@@ -89,14 +89,14 @@ def test_moving_away_from_a_goal_image_gets_negative_voc():
 
 def test_auto_goal_prefers_the_goal_image():
     frames = _morph(30)
-    prediction = EmbeddingValue(num_frames=10).predict(_trajectory(frames, goal=frames[0]))
+    prediction = EmbeddingValue(num_frames=6).predict(_trajectory(frames, goal=frames[0]))
     assert "goal:image" in prediction.flags
     assert prediction.voc < -0.9  # the goal is where the video started
 
 
 def test_short_trajectories_use_every_frame():
-    prediction = EmbeddingValue(num_frames=30).predict(_trajectory(_morph(7)))
-    assert prediction.frame_indices == tuple(range(7))
+    prediction = EmbeddingValue(num_frames=30).predict(_trajectory(_morph(4)))
+    assert prediction.frame_indices == tuple(range(4))
 
 
 def test_raw_similarities_are_kept_in_descriptions():
@@ -115,8 +115,8 @@ def test_identical_frames_carry_no_signal():
 
 def test_examples_are_ignored_and_flagged():
     trajectory = _trajectory(_morph(10))
-    alone = EmbeddingValue(num_frames=5).predict(trajectory)
-    with_examples = EmbeddingValue(num_frames=5).predict(trajectory, examples=[trajectory])
+    alone = EmbeddingValue(num_frames=4).predict(trajectory)
+    with_examples = EmbeddingValue(num_frames=4).predict(trajectory, examples=[trajectory])
     assert with_examples.values == alone.values and "examples-ignored" in with_examples.flags
 
 

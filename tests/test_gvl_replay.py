@@ -61,7 +61,7 @@ def test_cli_exit_codes_and_output_fields(recordings, exported, replay, tmp_path
     rec = recordings[0]
     out = tmp_path / "p.json"
     done = subprocess.run(
-        [sys.executable, "-m", "gvl.cli", "predict", str(exported[rec.name]), "--task", "close the laptop",
+        [sys.executable, "-m", "gvl", "predict", str(exported[rec.name]), "--task", "close the laptop",
          "--model", "openai:replay", "--base-url", replay.base_url, "--output", str(out), "--plot",
          str(tmp_path / "p.png")], capture_output=True, text=True, timeout=300,
     )
@@ -71,7 +71,7 @@ def test_cli_exit_codes_and_output_fields(recordings, exported, replay, tmp_path
         assert key in result
     assert result["usage"]["input_tokens"] > 0
     assert (tmp_path / "p.png").stat().st_size > 10_000
-    missing = subprocess.run([sys.executable, "-m", "gvl.cli", "predict", str(tmp_path / "nope.mp4"), "--task", "x",
+    missing = subprocess.run([sys.executable, "-m", "gvl", "predict", str(tmp_path / "nope.mp4"), "--task", "x",
                               "--model", "openai:replay", "--base-url", replay.base_url],
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode != 0

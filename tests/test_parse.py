@@ -107,6 +107,11 @@ def test_dropped_records_stay_missing_and_the_rest_keep_their_labels(case, data)
     keep = data.draw(st.lists(st.booleans(), min_size=len(records), max_size=len(records)))
     kept = [r for r, k in zip(records, keep) if k]
     parsed = parse_answer(render_answer(style, kept), labels)
+    if parsed.truncated:
+        # A lone value without "%" where several were asked for may be a cut-off answer:
+        # it is dropped rather than trusted.
+        assert len(kept) == 1 and style == "no_percent" and len(records) > 1
+        kept = []
     assert values_of(parsed) == {label: v for label, v, _ in kept}
     assert set(parsed.missing) == {label for label, _, _ in records} - {label for label, _, _ in kept}
     assert parsed.status == ("unparseable" if not kept else "ok" if len(kept) == len(records) else "partial")

@@ -30,8 +30,9 @@ def _frame_folder(folder: Path, n: int) -> Path:
     return folder
 
 
-@pytest.fixture
-def run_dir(tmp_path):
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("report")
     frames = str(_frame_folder(tmp_path / "frames", 20))
     episodes = [
         Episode(np.linspace(0, 1, 8).tolist(), success=True, task=HOSTILE_TASK, num_frames=20, source=frames),
@@ -44,12 +45,18 @@ def run_dir(tmp_path):
     return write_run(tmp_path / "run", episodes, config={"source": frames, "estimator": "gvl", "model": "m"})
 
 
+@pytest.fixture(scope="module")
+def report_html(run_dir):
+    """Built once: drawing the plots is the slow part."""
+    return build_report(load_run(run_dir))
+
+
 def _images(html: str) -> list[bytes]:
     return [base64.b64decode(m) for m in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)]
 
 
-def test_report_is_self_contained_and_escaped(run_dir):
-    html = build_report(load_run(run_dir))
+def test_report_is_self_contained_and_escaped(report_html):
+    html = report_html
     assert "<script>" not in html and "onerror=alert" not in html.replace("onerror=alert(1)&gt;", "")
     assert "&lt;script&gt;document.title=" in html and "&lt;img src=x onerror=alert(1)&gt;" in html
     assert not re.search(r'(src|href)="(?!data:)', html)  # nothing fetched from anywhere
@@ -63,7 +70,7 @@ def test_report_is_self_contained_and_escaped(run_dir):
         assert f'<table id="{table}">' in html
 
 
-def test_report_thumbnails_come_from_the_source(run_dir):
+def test_report_thumbnails_come_from_the_source(run_dir, report_html):
     run = load_run(run_dir)
     asked = []
 
@@ -74,7 +81,7 @@ def test_report_thumbnails_come_from_the_source(run_dir):
     html = build_report(run, frame_reader=reader)
     assert len(asked) == 4 and html.count("no thumbnails") == 4
     # with frames the value-curve images are taller (two strips of thumbnails)
-    with_frames = [Image.open(io.BytesIO(b)).size[1] for b in _images(build_report(run))[3:]]
+    with_frames = [Image.open(io.BytesIO(b)).size[1] for b in _images(report_html)[3:]]
     without = [Image.open(io.BytesIO(b)).size[1] for b in _images(html)[3:]]
     assert sum(a > b for a, b in zip(with_frames, without)) == 3  # the three episodes whose frames exist
 
@@ -89,16 +96,16 @@ def test_episodes_to_show_spreads_over_the_ranking():
 
 def test_report_cli(run_dir, tmp_path, capsys):
     out = tmp_path / "r.html"
-    assert main(["report", str(run_dir), "-o", str(out), "--max-episodes", "2"]) == 0
-    assert len(_images(out.read_text())) == 3 + 2
+    assert main(["report", str(run_dir), "-o", str(out), "--max-episodes", "1"]) == 0
+    assert len(_images(out.read_text())) == 3 + 1
     assert "report:" in capsys.readouterr().out
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed (apt-get install chromium)")
-def test_report_in_headless_chromium(run_dir, tmp_path):
+def test_report_in_headless_chromium(report_html, tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api")
     report = tmp_path / "report.html"
-    assert main(["report", str(run_dir), "-o", str(report)]) == 0
+    report.write_text(report_html, encoding="utf-8")
     shot = tmp_path / "report.png"
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)

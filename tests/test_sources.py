@@ -46,6 +46,7 @@ def encode(path: Path, codec: str, gop: int, length: int = LENGTH, **options: st
         stream.codec_context.gop_size = gop
         stream.bit_rate = 2_000_000  # ample for 64x48: codes survive even MPEG-4 part 2
         stream.options = options
+        container.start_encoding()  # writes the header even when there are no frames
         for i in range(length):
             container.mux(stream.encode(av.VideoFrame.from_ndarray(index_image(i), format="rgb24")))
         container.mux(stream.encode(None))
@@ -164,6 +165,18 @@ def test_out_of_range_indices_raise_index_error(videos):
     assert video.read([]) == []
 
 
+def test_a_file_without_a_video_stream_is_an_input_error(tmp_path):
+    path = tmp_path / "sound.mkv"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("pcm_s16le", rate=8000)
+        frame = av.AudioFrame.from_ndarray(np.zeros((1, 800), np.int16), format="s16", layout="mono")
+        frame.rate = 8000
+        container.mux(stream.encode(frame))
+        container.mux(stream.encode(None))
+    with pytest.raises(InputError, match="sound.mkv: has no video stream"):
+        load_trajectory(path)
+
+
 def test_missing_and_non_video_files_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="nope.mp4: no such video file"):
         VideoFrames(tmp_path / "nope.mp4")
@@ -174,19 +187,20 @@ def test_missing_and_non_video_files_are_input_errors(tmp_path):
 
 
 def test_a_video_without_frames_is_an_input_error(tmp_path):
-    empty = encode(tmp_path / "empty.mkv", "libx264", 2, length=0)
-    with pytest.raises(InputError, match="empty.mkv: the video has no frames"):
+    empty = encode(tmp_path / "empty.mp4", "libx264", 2, length=0)
+    with pytest.raises(InputError, match="empty.mp4: (has no video stream|the video has no frames)"):
         load_trajectory(empty)
 
 
-def test_a_truncated_video_still_gives_right_frames_for_what_survives(videos, tmp_path):
+def test_a_truncated_video_gives_the_frames_that_survive(videos, tmp_path):
     data = videos["h264.mkv"].read_bytes()
     cut = tmp_path / "cut.mkv"
     cut.write_bytes(data[: len(data) // 2])
-    video = VideoFrames(cut)
-    assert 0 < len(video) < LENGTH
+    survivors = full_decode(cut)  # B-frames cut off leave gaps: frame i need not show i
+    video = VideoFrames(cut, seek_cost=0.0)
+    assert 0 < len(video) == len(survivors) < LENGTH
     last = len(video) - 1
-    assert [frame_code(f) for f in video.read([last, 0])] == [last, 0]
+    assert all(np.array_equal(a, b) for a, b in zip(video.read([last, 0, 100]), [survivors[i] for i in (last, 0, 100)]))
 
 
 def test_plan_is_one_pass_when_seeking_costs_more():
@@ -220,19 +234,36 @@ REAL_VIDEOS = [f"aloha/{task}/{outcome}.mp4" for task in ("banana-handover", "bo
 REAL_VIDEOS += ["examples/take_phone_out.mp4", "examples/glass_on_rack.mp4", "examples/take_phone_out_human.webm"]
 
 
-@pytest.mark.slow
+def decoded_at(path: Path, positions: set[int]) -> tuple[int, dict[int, np.ndarray]]:
+    """(frame count, {position: frame}) from one plain full decode, converting only `positions`."""
+    count, frames = 0, {}
+    with av.open(str(path)) as container:
+        for count, frame in enumerate(container.decode(video=0), start=1):
+            if count - 1 in positions:
+                frames[count - 1] = frame.to_ndarray(format="rgb24")
+    return count, frames
+
+
 @pytest.mark.shared
 @pytest.mark.parametrize("relative", REAL_VIDEOS)
 def test_real_videos_match_a_full_decode(relative):
     path = shared_path("data", *relative.split("/"))
-    with av.open(str(path)) as container:
-        decoded = list(container.decode(video=0))
-    rng = np.random.default_rng(0)
-    asked = [len(decoded) - 1, 0, *rng.integers(0, len(decoded), 3).tolist()]
     trajectory = load_trajectory(path, "do the task")
-    assert len(trajectory) == len(decoded)
+    asked = [len(trajectory) - 1, 0, *np.random.default_rng(0).integers(0, len(trajectory), 3).tolist()]
+    count, reference = decoded_at(path, set(asked))
+    assert len(trajectory) == count
     for frame, i in zip(trajectory.frames.read(asked), asked):
-        assert np.array_equal(frame, decoded[i].to_ndarray(format="rgb24")), (relative, i)
+        assert np.array_equal(frame, reference[i]), (relative, i)
+
+
+@pytest.mark.shared
+def test_a_window_of_a_real_video_matches_a_full_decode():
+    path = shared_path("data", "aloha", "bowl-in-rack", "fail.mp4")
+    window = VideoFrames(path, start_s=10.0, end_s=20.0)
+    assert len(window) == 300
+    _, reference = decoded_at(path, {300, 450, 599})
+    for frame, i in zip(window.read([0, 150, 299]), [300, 450, 599]):
+        assert np.array_equal(frame, reference[i])
 
 
 # --------------------------------------------------------------------------- images

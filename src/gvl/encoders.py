@@ -151,8 +151,10 @@ class HuggingFaceImageText:
 
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
         with self._torch.inference_mode():
-            # max_length padding is what SigLIP was trained with; CLIP is indifferent to it.
-            inputs = self._processor(text=list(texts), padding="max_length", truncation=True, return_tensors="pt")
+            # Padding to the full context is what SigLIP was trained with; CLIP is indifferent to it.
+            context = self._model.config.text_config.max_position_embeddings
+            inputs = self._processor(text=list(texts), padding="max_length", truncation=True,
+                                     max_length=context, return_tensors="pt")
             features = self._model.get_text_features(**{k: v for k, v in inputs.items() if k in ("input_ids", "attention_mask")})
         return _unit_rows(self._pooled(features).float().numpy())
 

@@ -85,9 +85,20 @@ def plot_values(
     c = as_curve(curve)
     if thumbnails is not None and len(thumbnails) != len(c.frame_indices):
         raise ValueError(f"{len(thumbnails)} thumbnails for {len(c.frame_indices)} frames")
-    strips = 2 if thumbnails else 0
-    fig = Figure(figsize=(10, 3.2 + 1.1 * strips), layout="constrained")
-    grid = fig.add_gridspec(1 + strips, 1, height_ratios=[3] + [1] * strips)
+    chosen = _spread(len(thumbnails), max_thumbnails) if thumbnails else []
+    small = [_shrink(thumbnails[i]) for i in chosen]
+    # Inches: the curve, and each strip as tall as its thumbnails are at full width
+    # (plus room for its title and labels). Fixed margins rather than constrained
+    # layout: a report draws hundreds of these, and the layout solver doubles the cost.
+    width, curve_h, top, bottom = 10.0, 2.6, 0.35, 0.55
+    strip_h = _strip_height(small, width * 0.91) if small else 0.0
+    rows = [curve_h] + [strip_h] * (2 if small else 0)
+    gaps = 0.65 * (len(rows) - 1)
+    height = top + sum(rows) + gaps + bottom
+    fig = Figure(figsize=(width, height))
+    grid = fig.add_gridspec(len(rows), 1, height_ratios=rows, left=0.07, right=0.98, top=1 - top / height,
+                            bottom=bottom / height if not small else 0.1 / height,
+                            hspace=gaps / max(1, len(rows) - 1) / (sum(rows) / len(rows)))
     ax = fig.add_subplot(grid[0])
     _draw_curve(ax, c)
     heading = title or c.title
@@ -95,11 +106,8 @@ def plot_values(
         heading = f"{heading}   (VOC {c.voc:.3f})" if heading else f"VOC {c.voc:.3f}"
     if heading:
         ax.set_title(_literal(heading), loc="left", fontsize=10)
-    if thumbnails:
-        chosen = _spread(len(thumbnails), max_thumbnails)
-        small = [_shrink(thumbnails[i]) for i in chosen]
-        _draw_strip(fig.add_subplot(grid[1]), small, [c.frame_indices[i] for i in chosen],
-                    "true order")
+    if small:
+        _draw_strip(fig.add_subplot(grid[1]), small, [c.frame_indices[i] for i in chosen], "true order")
         values = np.asarray(c.values)
         ranked = sorted((i for i in range(len(chosen)) if not math.isnan(values[chosen[i]])),
                         key=lambda i: values[chosen[i]])
@@ -150,6 +158,13 @@ def _draw_strip(ax, images: Sequence[np.ndarray], labels: Sequence[int], name: s
 def _literal(text: str) -> str:
     """Dataset text shown as written: `$` would otherwise start matplotlib mathtext."""
     return str(text).replace("$", r"\$")
+
+
+def _strip_height(images: Sequence[np.ndarray], width_in: float) -> float:
+    """Inches a strip needs when its thumbnails fill `width_in`, labels included."""
+    h = max(im.shape[0] for im in images) * 1.3
+    w = max(im.shape[1] for im in images) * 1.06 * len(images)
+    return max(0.3, width_in * h / w)
 
 
 def _spread(n: int, k: int) -> list[int]:

@@ -27,12 +27,11 @@ from gvl.apps.metrics import (
 )
 from gvl.apps.rundir import Row, episode_label, failed
 from gvl.errors import InputError
+from gvl.sources.manifest import parse_success
 
 FailedPolicy = Literal["failure", "exclude"]
 FAILED_SCORE = -1.0  # the paper's convention: a failed prediction scores the lowest VOC
 
-_TRUE = {"1", "true", "yes", "y", "success", "succeeded", "t"}
-_FALSE = {"0", "false", "no", "n", "failure", "fail", "failed", "f"}
 
 
 @dataclass(frozen=True)
@@ -118,8 +117,9 @@ def _label_for(row: Row, labels: Mapping[str, bool] | None) -> bool | None:
 def read_labels(path: str | Path) -> dict[str, bool]:
     """Success labels from a CSV or JSONL file: `episode_id` or `episode_index`, and `success`.
 
-    Keys are returned as text so an id "3" and an index 3 both match a row. Success may be
-    written true/false, 1/0, yes/no or success/failure.
+    Keys are returned as text so an id "3" and an index 3 both match a row. Success is
+    read as manifests read it (true/false, 1/0, yes/no, success/failure); a blank one
+    leaves the episode unlabelled.
     """
     path = Path(path)
     if not path.exists():
@@ -144,19 +144,10 @@ def read_labels(path: str | Path) -> dict[str, bool]:
             key = record.get("episode_index")
         if key in (None, "") or "success" not in record:
             raise InputError(f"{path}:{number}: needs episode_id or episode_index, and success")
-        labels[str(key)] = _parse_success(record["success"], f"{path}:{number}")
+        label = parse_success(record["success"], f"{path}:{number}")
+        if label is not None:  # a blank label: this episode is unlabelled
+            labels[str(key)] = label
     return labels
-
-
-def _parse_success(value: object, where: str) -> bool:
-    if isinstance(value, bool):
-        return value
-    text = str(value).strip().lower()
-    if text in _TRUE:
-        return True
-    if text in _FALSE:
-        return False
-    raise InputError(f"{where}: success must be true/false, 1/0, yes/no or success/failure, not {value!r}")
 
 
 def _number(x: float | None) -> float | None:

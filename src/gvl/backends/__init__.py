@@ -22,11 +22,13 @@ FAMILIES: dict[str, str] = {
 _OPENAI_PREFIXES = ("gpt-", "chatgpt-", "o1", "o3", "o4")
 
 
-def resolve(model: str, backend: str | None = None) -> tuple[str, str]:
+def resolve(model: str, backend: str | None = None, base_url: str | None = None) -> tuple[str, str]:
     """(family, model name) for a model string; an explicit `backend` wins.
 
     `family:name` names the family outright; otherwise the name's shape decides:
-    gemini-*, claude-*, gpt-*/o-series, and hub ids or local paths for transformers.
+    gemini-*, claude-*, gpt-*/o-series, and hub ids or local paths for transformers,
+    except that a hub id with a `base_url` is a served model (vLLM, SGLang, TGI all
+    serve under the hub id), which the OpenAI-compatible backend reaches.
     """
     family, _, rest = model.partition(":")
     if rest and family in FAMILIES:
@@ -44,7 +46,7 @@ def resolve(model: str, backend: str | None = None) -> tuple[str, str]:
     if lower.startswith(_OPENAI_PREFIXES):
         return "openai", model
     if "/" in model or Path(model).exists():
-        return "transformers", model
+        return ("openai" if base_url else "transformers"), model
     raise InputError(
         f"cannot tell which backend serves model {model!r}; "
         f"name it as FAMILY:MODEL or pass --backend ({', '.join(FAMILIES)})"
@@ -57,5 +59,8 @@ def backend_class(family: str) -> type:
 
 
 def make_backend(model: str, backend: str | None = None, **options: Any) -> Backend:
-    family, name = resolve(model, backend)
+    family, name = resolve(model, backend, options.get("base_url"))
+    if family == "transformers" and options.pop("base_url", None):
+        raise InputError(f"{name}: the transformers backend runs the model here; a base URL is for served models "
+                         "(use --backend openai to reach a vLLM/SGLang/Ollama server)")
     return backend_class(family)(name, **options)

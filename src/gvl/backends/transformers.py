@@ -91,7 +91,10 @@ class TransformersBackend:
         timeout: float | None = None,
         logprobs: bool = False,
         top_logprobs: int = 0,
+        max_tokens: int | None = None,
     ):
+        if max_tokens is not None:  # the name every other backend (and the CLI's --max-tokens) uses
+            max_new_tokens = max_tokens
         if dtype not in _DTYPES:
             raise InputError(f"dtype must be one of {', '.join(_DTYPES)}, got {dtype!r}")
         if batch_size < 1 or max_new_tokens < 1:

@@ -54,7 +54,6 @@ class _Answer:
     values: tuple[float, ...]
     descriptions: tuple[str | None, ...]
     attempts: tuple[Attempt, ...]
-    usage: Usage
     cost: float | None
     raw: str | None
     clipped: bool
@@ -153,7 +152,7 @@ class GVL:
     def _example(self, example: Trajectory, k: int) -> ShownFrames:
         indices = sample_indices(len(example), self.example_frames)
         if example.progress is not None:
-            progress = tuple(100.0 * float(example.progress[i]) for i in indices)
+            progress = tuple(min(100.0, max(0.0, 100.0 * float(example.progress[i]))) for i in indices)
         else:
             progress = default_progress(len(indices))
         order = permutation(len(indices), self._derive("example", k), self.shuffle)
@@ -179,34 +178,30 @@ class GVL:
         expected = labels(ShownFrames(query.images, tuple(range(n))))
         best: _Answer | None = None
         attempts: list[Attempt] = []
+        costs: list[float | None] = []
         for attempt in range(self.answer_attempts):
             order = self._order(n, m, attempt)
             # Without shuffling a re-ask repeats the prompt: only a fresh sample can differ.
             exchange = self.client.complete(self._prompt(query, order), use_cache=self.shuffle or attempt == 0)
+            costs.append(exchange.cost)
             numbered = [replace(a, number=len(attempts) + i + 1) for i, a in enumerate(exchange.attempts)]
             if exchange.completion is None:
                 attempts.extend(numbered)
-                failed = _Answer("error", (math.nan,) * n, (None,) * n, (), Usage(), exchange.cost,
-                                 str(exchange.error) if exchange.error else None, False)
-                best = failed if best is None else best
+                reason = str(exchange.error) if exchange.error else None
+                best = best or _Answer("error", (math.nan,) * n, (None,) * n, (), None, reason, False)
                 break
             parsed = parse_answer(exchange.completion.text, expected)
             numbered[-1] = replace(numbered[-1], outcome=parsed.status)
             attempts.extend(numbered)
             values, descriptions = to_time_order(parsed, order)
-            candidate = _Answer(
-                parsed.status, tuple(values), tuple(descriptions), (), exchange.completion.usage,
-                exchange.cost, exchange.completion.text, bool(parsed.clipped),
-            )
+            candidate = _Answer(parsed.status, tuple(values), tuple(descriptions), (), None,
+                                exchange.completion.text, bool(parsed.clipped))
             if best is None or candidate.rank > best.rank:
-                best = replace(candidate, usage=candidate.usage + (best.usage if best else Usage()),
-                               cost=_add_costs([candidate.cost, best.cost if best else None]))
-            else:
-                best = replace(best, usage=best.usage + candidate.usage, cost=_add_costs([best.cost, candidate.cost]))
+                best = candidate
             if parsed.status == "ok":
                 break
         assert best is not None
-        return replace(best, attempts=tuple(attempts))
+        return replace(best, attempts=tuple(attempts), cost=_add_costs(costs))
 
     # ------------------------------------------------------------------ combining
 
@@ -233,7 +228,7 @@ class GVL:
             model=self.model,
             task=query.trajectory.task,
             attempts=tuple(replace(a, number=i + 1) for i, a in enumerate(attempts)),
-            usage=sum((a.usage for a in answers), Usage()),
+            usage=sum((a.usage for a in attempts), Usage()),
             cost=_add_costs([a.cost for a in answers]),
             descriptions=best.descriptions,
             raw=best.raw,

@@ -34,6 +34,7 @@ from gvl.errors import BackendError, InputError
 from gvl.method.images import encode_image
 from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
+from gvl.pricing import PriceTable
 from gvl.types import Attempt, Backend, ImagePart, Prediction, Prompt, TextPart, Trajectory, Usage
 
 STATEMENT = (
@@ -45,6 +46,11 @@ ANSWER = "True"
 # What an OpenAI-compatible backend must be built with for TOPReward: one greedy token and
 # its most likely alternatives (20 is the most OpenAI's API allows; vLLM allows more).
 OPENAI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0}
+
+
+def backend_options(family: str) -> dict[str, Any]:
+    """Extra `make_backend` options TOPReward needs from a backend family (see OPENAI_OPTIONS)."""
+    return dict(OPENAI_OPTIONS) if family == "openai" else {}
 
 
 def prefix_ends(num_sampled: int, num_prefixes: int | None) -> list[int]:
@@ -98,6 +104,7 @@ class TOPReward:
         jpeg_quality: int = 90,
         cache: ResponseCache | bool = True,
         retry: RetryPolicy | None = None,
+        prices: PriceTable | None = None,
     ):
         if num_frames < 2:
             raise InputError(f"num_frames must be at least 2, got {num_frames}")
@@ -107,7 +114,7 @@ class TOPReward:
             self.client = backend
         else:
             store = ResponseCache.default() if cache is True else (cache or None)
-            self.client = Client(backend, cache=store, retry=retry or RetryPolicy())
+            self.client = Client(backend, cache=store, retry=retry or RetryPolicy(), prices=prices or PriceTable.load())
         inner = self.client.backend
         self._scores_directly = callable(getattr(inner, "score_continuation", None))
         if not self._scores_directly and not getattr(inner, "logprobs", False):
@@ -169,7 +176,8 @@ class TOPReward:
         first = (exchange.completion.logprobs or (None,))[0]
         if first is None:
             return None, exchange.attempts, exchange.usage, exchange.cost, "no_logprobs_returned"
-        value = true_logprob([(first.token, first.logprob), *first.top])
+        # The chosen token is usually among its own alternatives too: count each token once.
+        value = true_logprob(list(dict([*first.top, (first.token, first.logprob)]).items()))
         problem = "" if value is not None else "true_not_in_top_logprobs"
         return value, exchange.attempts, exchange.usage, exchange.cost, problem
 

@@ -64,7 +64,7 @@ _LABEL = re.compile(
     r"(?:^|(?<=%))[ \t>#*_|,;\-+\u2022]*(?:\d+[.)][ \t*_]+)?frame\s*#?\s*(\d{1,9})\s*[*_]*\s*[:.)|=\-\u2013\u2014]",
     re.IGNORECASE | re.MULTILINE,
 )
-_VALUE_TAIL = r"[\s*_]*(?:is|of|[:=\-\u2013\u2014])?[\s*_:]*" + _NUMBER + r"[ \t]*(%|percent\b)?"
+_VALUE_TAIL = r"[\s*_]*(?:(?:is|of|[:=\-\u2013\u2014])[\s*_:]*)?" + _NUMBER + r"[ \t]*(%|percent\b)?"
 _PERCENT_KEY = re.compile(
     r"(?:task\s*)?(?:(?:completion|progress)\s*)?percent(?:age)?s?\b" + _VALUE_TAIL, re.IGNORECASE
 )

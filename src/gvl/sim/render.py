@@ -14,7 +14,7 @@ import numpy as np
 # Meta-World's "corner" cameras are defined rolled by 180 degrees, so their raw images
 # show the table at the top; these are turned the right way up.
 UPSIDE_DOWN_CAMERAS = frozenset({"corner", "corner2", "corner3", "corner4"})
-DEFAULT_CAMERAS: tuple[str, ...] = ("corner", "corner2", "behindGripper")
+DEFAULT_CAMERAS: tuple[str, ...] = ("corner", "topview", "behindGripper")
 DEFAULT_SIZE = 224
 
 

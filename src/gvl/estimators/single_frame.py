@@ -1,0 +1,158 @@
+"""The paper's "VLM (Single Frame)" ablation: value estimation as one VQA query per frame.
+
+GVL's claim is that judging all frames together, shuffled, is what makes a VLM a good
+value function; this ablation keeps everything else (the paper's prompt, the anchor first
+frame at 0%, the task, the parser) and shows one sampled frame per query, so the model
+cannot compare frames. The paper reports a mean VOC of -0.08 for it on RT-1 against
+GVL's 0.74.
+
+Queries go one after another through the `Client`, so each is cached and retried like
+any other request; an answer without a value is asked again (uncached) up to
+`answer_attempts` times, then that frame stays NaN.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Literal, Sequence
+
+from gvl.cache import ResponseCache
+from gvl.client import Client, RetryPolicy
+from gvl.errors import InputError
+from gvl.estimators.base import as_client
+from gvl.method.images import encode_image
+from gvl.method.parse import parse_answer, to_time_order
+from gvl.method.prompt import ShownFrames, build_prompt
+from gvl.method.sampling import sample_indices
+from gvl.method.voc import voc
+from gvl.types import Attempt, Backend, Prediction, Prompt, Trajectory, Usage
+
+# Better outcomes first, as GVL ranks them: a refusal is at least an answer.
+_STATUS_RANK = {"ok": 4, "partial": 3, "refused": 2, "unparseable": 1, "error": 0}
+_LABELS = [1]  # the one frame of a query is shown as "Frame 1"
+
+
+class SingleFrame:
+    """Per-frame progress from independent one-frame queries.
+
+    `backend` is a `Backend` (wrapped in a `Client` with the default cache) or a ready
+    `Client`. In-context examples are ignored (flagged): the ablation is zero-shot.
+    """
+
+    name = "single-frame"
+    answer_tokens = 40  # one "Frame 1: Frame Description: ..., Task Completion Percentages: x%" line
+
+    def __init__(
+        self,
+        backend: Backend | Client,
+        *,
+        num_frames: int = 30,
+        template: Literal["paper", "json"] = "paper",
+        image_size: int | None = 512,
+        jpeg_quality: int = 90,
+        answer_attempts: int = 2,
+        cache: ResponseCache | bool = True,
+        retry: RetryPolicy | None = None,
+    ):
+        if num_frames < 2:
+            raise InputError(f"num_frames must be at least 2, got {num_frames}")
+        if answer_attempts < 1:
+            raise InputError(f"answer_attempts must be at least 1, got {answer_attempts}")
+        self.client = as_client(backend, cache, retry)
+        self.num_frames = num_frames
+        self.template = template
+        self.image_size = image_size
+        self.jpeg_quality = jpeg_quality
+        self.answer_attempts = answer_attempts
+
+    @property
+    def model(self) -> str:
+        return self.client.backend.model
+
+    def _sampled(self, trajectory: Trajectory) -> tuple[list[int], list[Prompt]]:
+        if len(trajectory) < 1:
+            raise InputError(f"trajectory {trajectory.id!r} has no frames")
+        indices = sample_indices(len(trajectory), self.num_frames)
+        images = [encode_image(f, self.image_size, self.jpeg_quality) for f in trajectory.frames.read(indices)]
+        if trajectory.goal is not None:
+            goal = encode_image(trajectory.goal, self.image_size, self.jpeg_quality)
+        elif not trajectory.task:
+            goal = images[-1]  # as GVL: the last frame names the goal when there is no task text
+        else:
+            goal = None
+        prompts = [build_prompt(trajectory.task, images[0], ShownFrames((image,), (0,)), (), goal, self.template)
+                   for image in images]
+        return indices, prompts
+
+    def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
+        """One prompt per sampled frame, built but not sent (for dry runs and inspection)."""
+        return self._sampled(trajectory)[1]
+
+    def _ask(self, prompt: Prompt, index: int) -> tuple[str, float, str | None, list[Attempt], list[float | None], str | None, bool]:
+        """(status, value 0-1 or NaN, description, attempts, costs, answer text, clipped) for one frame."""
+        attempts: list[Attempt] = []
+        costs: list[float | None] = []
+        best = ("error", math.nan, None, None, False)
+        for ask in range(self.answer_attempts):
+            exchange = self.client.complete(prompt, use_cache=ask == 0)
+            costs.append(exchange.cost)
+            tried = [replace(a, detail=f"frame {index}" + (f": {a.detail}" if a.detail else "")) for a in exchange.attempts]
+            if exchange.completion is None:
+                attempts.extend(tried)
+                if best[0] == "error":
+                    best = ("error", math.nan, None, str(exchange.error) if exchange.error else None, False)
+                break
+            text = exchange.completion.text
+            parsed = parse_answer(text, _LABELS)
+            tried[-1] = replace(tried[-1], outcome=parsed.status)
+            attempts.extend(tried)
+            values, descriptions = to_time_order(parsed, (0,))
+            if _STATUS_RANK[parsed.status] > _STATUS_RANK[best[0]]:
+                best = (parsed.status, values[0], descriptions[0], text, bool(parsed.clipped))
+            if not math.isnan(values[0]):
+                break
+        status, value, description, text, clipped = best
+        return status, value, description, attempts, costs, text, clipped
+
+    def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
+        base = dict(trajectory_id=trajectory.id, estimator=self.name, model=self.model,
+                    task=trajectory.task, num_frames_total=len(trajectory))
+        try:
+            indices, prompts = self._sampled(trajectory)
+        except (InputError, OSError, ValueError) as exc:  # one bad episode never stops a batch
+            reason = f"{type(exc).__name__}: {exc}"
+            return Prediction(frame_indices=(), values=(), status="error", voc=None,
+                              attempts=(Attempt(1, "error", reason),), raw=reason, **base)
+        values, descriptions, attempts, costs, texts, statuses = [], [], [], [], [], []
+        clipped = False
+        for index, prompt in zip(indices, prompts):
+            status, value, description, tried, spent, text, was_clipped = self._ask(prompt, index)
+            values.append(value)
+            descriptions.append(description)
+            attempts.extend(replace(a, number=len(attempts) + i + 1) for i, a in enumerate(tried))
+            costs.extend(spent)
+            texts.append(f"[frame {index}] {text}" if text is not None else f"[frame {index}] (no answer)")
+            statuses.append(status)
+            clipped = clipped or was_clipped
+        answered = sum(not math.isnan(v) for v in values)
+        if answered == len(values):
+            overall = "ok"
+        elif answered:
+            overall = "partial"
+        else:
+            overall = max(statuses, key=_STATUS_RANK.__getitem__)
+        flags = (("clipped",) if clipped else ()) + (("examples-ignored",) if examples else ())
+        known = [c for c in costs if c is not None]
+        return Prediction(
+            frame_indices=tuple(indices),
+            values=tuple(values),
+            status=overall,  # type: ignore[arg-type]
+            voc=voc(values),  # None when fewer than two frames got a value
+            attempts=tuple(attempts),
+            usage=sum((a.usage for a in attempts), Usage()),
+            cost=sum(known) if known else None,
+            descriptions=tuple(descriptions),
+            raw="\n".join(texts),
+            flags=flags,
+            **base,
+        )

@@ -1,0 +1,247 @@
+"""The run directory, the frame-signals format and the orchestration, with a test estimator.
+
+The estimator here is a deterministic double at the `Estimator` seam (progress = t/T,
+except where told to fail), so the orchestration's own guarantees — every episode
+exactly once, failures recorded, bounded in-flight work, resume — are checked without a
+model. End-to-end runs over the real GVL estimator are in test_score_cli.py.
+"""
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import given, strategies as st
+
+from gvl.errors import InputError
+from gvl.runs import frame_signals as fs
+from gvl.runs.local import run_bounded
+from gvl.runs.score import score_dataset
+from gvl.runs.store import RunStore, read_rows
+from gvl.sources.array import ArrayFrames
+from gvl.sources.datasets import EpisodeDataset
+from gvl.types import Attempt, Prediction, Trajectory, Usage
+
+LENGTHS = [3, 8, 5, 1, 12, 6]
+
+
+class ArrayDataset(EpisodeDataset):
+    """Episodes of solid frames; episode `broken` cannot be opened."""
+
+    name, source = "arrays", "memory"
+
+    def __init__(self, lengths=LENGTHS, broken: int | None = None, episodes=None):
+        self.lengths, self.broken = lengths, broken
+        super().__init__(range(len(lengths)), episodes, {})
+
+    def episode(self, index: int) -> Trajectory:
+        if index == self.broken:
+            raise InputError(f"episode {index}: file is corrupt")
+        frames = np.full((self.lengths[index], 4, 4, 3), index, np.uint8)
+        return Trajectory(f"arrays/{index}", ArrayFrames(frames), task=f"task {index}", fps=5.0,
+                          metadata={"episode_index": index, "dataset": "arrays", "source": "memory"})
+
+
+class LinearEstimator:
+    """Progress t/T at up to 4 sampled frames; raises on `explode`; counts calls and concurrency."""
+
+    name = "linear"
+    model = "none"
+
+    def __init__(self, explode: int | None = None, delay: float = 0.0):
+        self.explode, self.delay = explode, delay
+        self.calls: list[int] = []
+        self.active = self.peak = 0
+        self.lock = threading.Lock()
+
+    def predict(self, trajectory, examples=()):
+        index = trajectory.metadata["episode_index"]
+        with self.lock:
+            self.calls.append(index)
+            self.active += 1
+            self.peak = max(self.peak, self.active)
+        try:
+            time.sleep(self.delay)
+            if index == self.explode:
+                raise RuntimeError("decoder crashed")
+            n = len(trajectory)
+            frames = tuple(sorted({round(k * (n - 1) / 3) for k in range(4)}))
+            values = tuple(f / max(1, n - 1) for f in frames)
+            return Prediction(trajectory.id, frames, values, "ok", 1.0 if n > 1 else None, self.name, self.model,
+                              trajectory.task, (Attempt(1, "ok", seconds=0.01, usage=Usage(10, 5)),), Usage(10, 5),
+                              0.001, num_frames_total=n)
+        finally:
+            with self.lock:
+                self.active -= 1
+
+
+def run(tmp_path, dataset=None, estimator=None, **options):
+    estimator = estimator or LinearEstimator()
+    store = RunStore(tmp_path / "run", {"source": "memory", "estimator": "linear"}, identity=("source",))
+    try:
+        summary = score_dataset(dataset or ArrayDataset(), lambda share: estimator, store, **options)
+    finally:
+        store.close()
+    return summary, estimator
+
+
+# --------------------------------------------------------------------------- frame signals
+
+
+@given(st.integers(1, 200), st.data())
+def test_interpolation_keeps_sampled_values_and_bounds(n, data):
+    frames = sorted(data.draw(st.sets(st.integers(0, n - 1), min_size=1)))
+    values = data.draw(st.lists(st.floats(0, 1), min_size=len(frames), max_size=len(frames)))
+    out = fs.interpolate_to_frames(frames, values, n)
+    assert out.shape == (n,)
+    np.testing.assert_allclose(out[frames], values)
+    assert out.min() >= min(values) - 1e-12 and out.max() <= max(values) + 1e-12
+
+
+def test_interpolation_without_values_is_nan():
+    assert np.isnan(fs.interpolate_to_frames([0, 2], [None, math.nan], 3)).all()
+
+
+def signals_file(tmp_path, offsets=(0, 10)):
+    tables = [fs.episode_table(e, off, {"gvl_progress": np.linspace(0, 1, 4)}) for e, off in zip((0, 2), offsets)]
+    return fs.write_frame_signals(tmp_path / "s.parquet", tables, {"gvl_progress": fs.GVL_PROGRESS},
+                                  {"producer": "test"}, [0, 2])
+
+
+def test_written_file_validates_and_carries_the_metadata(tmp_path):
+    table = fs.read_frame_signals(signals_file(tmp_path))
+    meta = table.schema.metadata
+    assert meta[b"lerobot.reward_scoring.format"] == b"lerobot.frame_signals"
+    assert meta[b"lerobot.reward_scoring.schema_version"] == b"1"
+    assert json.loads(meta[b"lerobot.reward_scoring.episode_indices"]) == [0, 2]
+    descriptor = json.loads(meta[b"lerobot.reward_scoring.descriptors"])["gvl_progress"]
+    assert descriptor["direction"] == "higher" and descriptor["bounds"] == [0.0, 1.0]
+    assert table.column_names == ["index", "episode_index", "frame_index", "gvl_progress"]
+    assert table["index"].to_pylist() == [0, 1, 2, 3, 10, 11, 12, 13]
+    assert all(pa.types.is_int64(table[c].type) for c in fs.RESERVED_COLUMNS)
+
+
+BREAKAGES = {
+    "format": lambda t: t.replace_schema_metadata({**t.schema.metadata, fs.FORMAT_KEY: b"other"}),
+    "schema version": lambda t: t.replace_schema_metadata({**t.schema.metadata, fs.SCHEMA_VERSION_KEY: b"2"}),
+    "missing columns": lambda t: t.drop_columns(["frame_index"]),
+    "differ from descriptors": lambda t: t.append_column("extra", pa.array(np.zeros(t.num_rows))),
+    "non-null int64": lambda t: t.set_column(0, "index", t["index"].cast(pa.int32())),
+    "strictly increasing": lambda t: t.set_column(0, "index", pa.array(np.zeros(t.num_rows, np.int64))),
+    "outside its bounds": lambda t: t.set_column(3, "gvl_progress", pa.array(np.full(t.num_rows, 2.0))),
+    "disagree": lambda t: t.set_column(2, "frame_index", pa.array(np.r_[0, 1, 2, 3, 0, 2, 3, 4].astype(np.int64))),
+    "outside the recorded episode selection": lambda t: t.replace_schema_metadata(
+        {**t.schema.metadata, fs.EPISODE_INDICES_KEY: b"[0]"}),
+}
+
+
+@pytest.mark.parametrize("rule", sorted(BREAKAGES))
+def test_validator_rejects_each_broken_rule(tmp_path, rule):
+    table = pq.read_table(signals_file(tmp_path))
+    fs.validate_frame_signals(table)
+    with pytest.raises(InputError, match=rule):
+        fs.validate_frame_signals(BREAKAGES[rule](table))
+
+
+def test_add_signal_keeps_the_rows_and_the_contract(tmp_path):
+    path = signals_file(tmp_path)
+    weights = fs.SignalDescriptor("AWR weight", direction="higher", bounds=(0.0, 20.0), missing_values="forbidden")
+    out = fs.add_signal(path, "awr_weight", np.arange(8, dtype=np.float64), weights, output=tmp_path / "w.parquet",
+                        provenance={"beta": 1.0})
+    table = fs.read_frame_signals(out)
+    assert table.column_names == ["index", "episode_index", "frame_index", "awr_weight", "gvl_progress"]
+    assert table["awr_weight"].to_pylist() == list(range(8))
+    assert json.loads(table.schema.metadata[fs.PROVENANCE_KEY])["awr_weight"] == {"beta": 1.0}
+    with pytest.raises(InputError, match="3 values for 8 rows"):
+        fs.add_signal(path, "x", np.zeros(3), weights)
+
+
+# --------------------------------------------------------------------------- the run directory
+
+
+def test_store_cuts_a_torn_line_and_refuses_other_settings(tmp_path):
+    store = RunStore(tmp_path / "r", {"source": "a"}, identity=("source",))
+    store.append({"episode_index": 3, "status": "ok"})
+    store.close()
+    with open(tmp_path / "r" / "episodes.jsonl", "ab") as f:
+        f.write(b'{"episode_index": 4, "sta')  # kill -9 mid-write
+    store = RunStore(tmp_path / "r", {"source": "a"}, identity=("source",))
+    assert store.finished == {3}
+    store.append({"episode_index": 4, "status": "ok"})
+    store.close()
+    assert [r["episode_index"] for r in read_rows(tmp_path / "r")] == [3, 4]
+    with pytest.raises(InputError, match="source"):
+        RunStore(tmp_path / "r", {"source": "b"}, identity=("source",))
+
+
+def test_score_writes_every_output_and_records_failures(tmp_path):
+    summary, estimator = run(tmp_path, ArrayDataset(broken=2), LinearEstimator(explode=4), concurrency=3)
+    rows = pq.read_table(tmp_path / "run" / "episodes.parquet").to_pylist()
+    assert [r["episode_index"] for r in rows] == list(range(len(LENGTHS)))
+    by_index = {r["episode_index"]: r for r in rows}
+    assert by_index[2]["status"] == "error" and "corrupt" in by_index[2]["error"]
+    assert by_index[4]["status"] == "error" and "decoder crashed" in by_index[4]["error"]
+    assert by_index[1]["status"] == "ok" and by_index[1]["attempts"][0]["outcome"] == "ok"
+    assert by_index[1]["frame_indices"] == [0, 2, 5, 7] and by_index[1]["num_frames_total"] == 8
+    assert summary["episodes"] == 6 and summary["failed"] == 2 and summary["statuses"] == {"error": 2, "ok": 4}
+    assert summary["input_tokens"] == 40 and summary["cost"] == pytest.approx(0.004)
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["failed"] == 2
+
+    table = fs.read_frame_signals(tmp_path / "run" / "frame_signals.parquet")
+    # the broken episode has no frames; the crashed one has all its frames, NaN
+    assert sorted(set(table["episode_index"].to_pylist())) == [0, 1, 3, 4, 5]
+    progress = table.filter(pa.compute.equal(table["episode_index"], 1))["gvl_progress"].to_numpy()
+    np.testing.assert_allclose(progress, np.arange(8) / 7)
+    crashed = table.filter(pa.compute.equal(table["episode_index"], 4))["gvl_progress"].to_numpy()
+    assert len(crashed) == 12 and np.isnan(crashed).all()
+    assert table["index"].to_pylist() == list(range(3 + 8 + 1 + 12 + 6))
+
+
+def test_resume_scores_only_unfinished_episodes(tmp_path):
+    first = LinearEstimator()
+    store = RunStore(tmp_path / "run", {"source": "memory"})
+    score_dataset(ArrayDataset(episodes="0:3"), lambda share: first, store)
+    store.close()
+    summary, second = run(tmp_path)
+    assert sorted(first.calls) == [0, 1, 2] and sorted(second.calls) == [3, 4, 5]
+    assert summary["resumed_from"] == 3 and summary["scored_now"] == 3 and summary["episodes"] == 6
+    lines = (tmp_path / "run" / "episodes.jsonl").read_text().splitlines()
+    assert sorted(json.loads(line)["episode_index"] for line in lines) == list(range(6))
+
+
+def test_concurrency_is_bounded_and_items_are_pulled_lazily():
+    pulled = []
+
+    def items():
+        for i in range(40):
+            pulled.append(i)
+            yield i
+
+    active, peak, done, lock = [0], [0], [0], threading.Lock()
+
+    def work(i):
+        with lock:
+            active[0] += 1
+            peak[0] = max(peak[0], active[0])
+            assert len(pulled) <= done[0] + 5  # taken = finished + in flight: the queue never runs ahead
+        time.sleep(0.005)
+        with lock:
+            active[0] -= 1
+            done[0] += 1
+        return i
+
+    assert sorted(run_bounded(items(), work, 5)) == list(range(40))
+    assert peak[0] == 5
+
+
+def test_threads_overlap_slow_requests(tmp_path):
+    dataset = ArrayDataset(lengths=[4] * 16)
+    started = time.monotonic()
+    _, estimator = run(tmp_path, dataset, LinearEstimator(delay=0.2), concurrency=8)
+    assert estimator.peak == 8
+    assert time.monotonic() - started < 0.2 * 16 / 2  # sequential would take 3.2 s
