@@ -23,7 +23,7 @@ from gvl.errors import (
     RequestTimeout,
     ServerError,
 )
-from gvl.types import Completion, ImagePart, Prompt, TextPart, Usage
+from gvl.types import Completion, Prompt, TextPart, Usage
 
 # Finish reasons in OpenAI's vocabulary, which the rest of gvl reads: a blocked answer is
 # "content_filter" whatever the provider called it.

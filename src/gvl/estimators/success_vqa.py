@@ -76,6 +76,7 @@ class YesNo:
 _MARKED = re.compile(r"\b(?:final\s+answer|answer)\b[\s*_]*[:=\-\u2013\u2014]?[\s*_\"'`(\[]*\b(yes|no)\b", re.IGNORECASE)
 _LEADING = re.compile(r"[\s*_\"'`#>(\[]*\b(yes|no)\b", re.IGNORECASE)
 _WORD = re.compile(r"\b(yes|no)\b", re.IGNORECASE)
+_BOTH = re.compile(r"[\s*_]*(?:and|or|/)[\s*_]*(?:yes|no)\b", re.IGNORECASE)  # "Yes and no", "yes/no"
 
 
 def parse_yes_no(text: str) -> YesNo:
@@ -95,7 +96,7 @@ def parse_yes_no(text: str) -> YesNo:
     last_start = len(text.rstrip()) - len(lines[-1]) if lines else 0
     for start in (0, last_start):
         match = _LEADING.match(text, start)
-        if match:
+        if match and not _BOTH.match(text, match.end()):
             return _read(match)
     words = list(_WORD.finditer(text))
     if words and len({w.group(1).lower() for w in words}) == 1:

@@ -33,8 +33,8 @@ def load_trajectory(
     id: str | None = None,
     metadata: Mapping[str, Any] | None = None,
 ) -> Trajectory:
-    """A trajectory from a video file, a folder of images, a list of image paths or a
-    (T, H, W, 3) uint8 array.
+    """A trajectory from a video file, a folder of images, a list of image paths, or a
+    (T, H, W, 3) uint8 array (in memory or a .npy file).
 
     `id` defaults to the file or folder stem; `fps` to the video's own rate (None for
     images and arrays unless given). `metadata` gains a `source` key describing where the
@@ -76,9 +76,19 @@ def _frames_at(path: Path) -> tuple[FrameSource, str, str]:
         return ImageFiles(image_paths_in(path), name=str(path)), path.name, str(path)
     if path.suffix.lower() in IMAGE_EXTENSIONS:
         raise InputError(f"{path}: is a single image; pass a folder of frames or a list of image paths")
+    if path.suffix.lower() == ".npy":
+        return ArrayFrames(_load_npy(path), name=str(path)), path.stem, str(path)
     video = VideoFrames(path)
     len(video)  # demux now: a file that is not a video fails here, naming itself
     return video, path.stem, str(path)
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    """A saved (T, H, W, 3) array, memory-mapped so only the sampled frames are read."""
+    try:
+        return np.load(path, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise InputError(f"{path}: not a readable .npy array ({exc})") from exc
 
 
 def _goal_image(goal: str | Path | np.ndarray | None) -> np.ndarray | None:
