@@ -12,6 +12,7 @@ connection pool) is excluded, as is writing the dataset.
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import subprocess
 import sys
@@ -59,7 +60,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--latency", type=float, default=0.5)
     parser.add_argument("--concurrency", type=int, default=32)
-    parser.add_argument("--frames", type=int, default=4, help="frames per trajectory")
+    parser.add_argument("--frames", type=int, default=2,
+                        help="frames per trajectory: few and small, the replay server's CPU per image is not measured")
+    parser.add_argument("--image-size", type=int, default=48)
     args = parser.parse_args()
     if not (SHARED / "tools" / "replay_vlm.py").exists():
         sys.exit(f"needs {SHARED} (the replay server and its recordings)")
@@ -72,20 +75,20 @@ def main() -> None:
             tmp = Path(tmp)
             manifest = write_manifest(tmp / "data", args.episodes, args.frames)
             common = [str(manifest), "--backend", "openai", "--model", "replay-gemini", "--base-url", base_url,
-                      "--num-frames", str(args.frames), "--image-size", "96", "--no-cache", "--no-progress",
+                      "--num-frames", str(args.frames), "--image-size", str(args.image_size), "--no-cache", "--no-progress",
                       "--concurrency", str(args.concurrency)]
             gvl(["score", *common, "--episodes", "0:2", "--output", str(tmp / "warmup")])
             start = time.perf_counter()
             code = gvl(["score", *common, "--output", str(tmp / "run")])
             wall = time.perf_counter() - start
             assert code == 0
-            summary = (tmp / "run" / "summary.json").read_text()
+            loop = json.loads((tmp / "run" / "summary.json").read_text())["wall_seconds"]
     finally:
         server.kill()
     ideal = args.episodes * args.latency / args.concurrency
-    print(summary)
     print(f"orchestration: {args.episodes} episodes, latency {args.latency} s, concurrency {args.concurrency}: "
-          f"wall {wall:.2f} s, ideal {ideal:.2f} s, ratio {wall / ideal:.3f} (target <= 1.15)")
+          f"wall {wall:.2f} s (scoring loop {loop:.2f} s, the rest opening the dataset and writing the outputs), "
+          f"ideal {ideal:.2f} s, ratio {wall / ideal:.3f} (target <= 1.15)")
 
 
 if __name__ == "__main__":

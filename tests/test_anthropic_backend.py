@@ -6,7 +6,7 @@ import pickle
 import pytest
 
 from gvl.backends.anthropic import AnthropicBackend
-from gvl.errors import PermanentError, RateLimitError, ServerError
+from gvl.errors import InputError, PermanentError, RateLimitError, ServerError
 from gvl.types import ImagePart, Prompt, TextPart, Usage
 from tests.wire_servers import anthropic_error, anthropic_ok, anthropic_parts, anthropic_server, grey_image  # noqa: F401
 
@@ -76,3 +76,17 @@ def test_secret_stays_out_of_cache_key_and_repr_and_pickles(anthropic_server):
     clone = pickle.loads(pickle.dumps(b))
     assert clone.cache_key() == b.cache_key()
     assert "Frame 1:" in clone.complete(prompt()).text
+
+
+def test_missing_key_is_an_input_error(monkeypatch):
+    monkeypatch.delenv("ANTHROPIC_API_KEY", raising=False)
+    monkeypatch.delenv("ANTHROPIC_AUTH_TOKEN", raising=False)
+    with pytest.raises(InputError, match="ANTHROPIC_API_KEY"):
+        AnthropicBackend("claude-sonnet-4-5")
+
+
+def test_key_from_the_environment(anthropic_server, monkeypatch):
+    monkeypatch.setenv("ANTHROPIC_API_KEY", KEY)
+    AnthropicBackend("claude-sonnet-4-5", base_url=anthropic_server.base_url).complete(prompt())
+    headers = anthropic_server.requests[0].headers
+    assert KEY in headers.get("x-api-key", "") + headers.get("authorization", "")

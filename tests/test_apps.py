@@ -8,13 +8,15 @@ import math
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.apps_runs import Episode, rising, write_run
 from gvl.apps.detect import detect, read_labels
 from gvl.apps.filter import select
 from gvl.apps.rank import rank_datasets, to_csv, to_markdown
 from gvl.apps.rundir import load_run
-from gvl.apps.weights import WEIGHT_SIGNAL, WeightSettings, write_weights
+from gvl.apps.weights import WEIGHT_SIGNAL, WeightSettings, run_weights, write_weights
 from gvl.cli import main
 from gvl.errors import InputError
 from gvl.runs.frame_signals import decode_descriptors, read_frame_signals
@@ -215,3 +217,50 @@ def test_weights_clip_normalize_and_cli(tmp_path, capsys):
     assert "gvl_awr_weight: 4 frames of 2 episodes" in capsys.readouterr().out
     assert main(["weights", str(run), "--tau", "1", "--clip", "2", "1"]) == 2
     assert main(["weights", str(tmp_path / "nothing"), "--tau", "1"]) == 2
+
+
+# ---------------------------------------------------------------------------- end to end
+
+
+@pytest.mark.slow
+def test_lerobot_dataset_scored_filtered_and_reported(tmp_path, capsys):
+    """`gvl score` on a LeRobot v3.0 dataset (offline embedding estimator), then filter and report."""
+    from gvl.apps.report import build_report
+    from gvl.sources.lerobot_writer import EpisodeData, write_lerobot_dataset
+
+    rng = np.random.default_rng(0)
+
+    def episode(n: int, task: str) -> EpisodeData:
+        frames = np.zeros((n, 32, 48, 3), dtype=np.uint8)
+        for t in range(n):  # a bright block sliding right: a clear, monotonic change
+            frames[t, 8:24, 2 * t: 2 * t + 10] = 230
+        frames += rng.integers(0, 20, frames.shape, dtype=np.uint8)
+        return EpisodeData({"observation.images.top": frames}, task)
+
+    dataset = write_lerobot_dataset(tmp_path / "ds", [episode(12, "slide right"), episode(16, "slide <b>far</b>")],
+                                    fps=10)
+    run = tmp_path / "run"
+    assert main(["score", str(dataset), "--estimator", "embedding", "--num-frames", "6", "--output", str(run),
+                 "--no-progress"]) == 0
+    assert main(["filter", str(run), "--threshold", "-1", "--output", str(tmp_path / "sel.json")]) == 0
+    doc = json.loads((tmp_path / "sel.json").read_text())
+    assert doc["lerobot"]["root"] == str(dataset)
+    assert doc["lerobot"]["dataset.episodes"] == doc["episodes"] == [0, 1]
+    html = build_report(load_run(run))
+    assert "no thumbnails" not in html  # frames re-read from the dataset's videos
+    assert "slide &lt;b&gt;far&lt;/b&gt;" in html
+
+
+@given(st.lists(st.lists(st.floats(0, 1), min_size=1, max_size=12), min_size=1, max_size=6), st.floats(0.1, 10))
+@settings(max_examples=60, deadline=None)
+def test_run_weights_never_cross_an_episode_boundary(episodes, tau):
+    episode_index = np.concatenate([np.full(len(v), i) for i, v in enumerate(episodes)])
+    progress = np.concatenate([np.asarray(v, dtype=float) for v in episodes])
+    weights, unscored = run_weights(episode_index, progress, WeightSettings(tau))
+    assert unscored == 0
+    start = 0
+    for values in episodes:
+        segment = weights[start:start + len(values)]
+        assert segment[-1] == 1.0  # each episode's last frame, not a jump into the next episode
+        assert np.log(segment[:-1]) == pytest.approx(tau * np.diff(values), abs=1e-9)
+        start += len(values)

@@ -333,3 +333,24 @@ def test_make_backend_builds_the_named_family(wire):
     backend = make_backend(family.model, base_url=server.base_url, api_key=KEY, timeout=5)
     assert type(backend).__name__.lower().startswith(family.name)
     assert backend.complete(labelled_prompt()).text.startswith("Frame 1:")
+
+
+# ----------------------------------------------------------------------------- recorded real answers
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("model, key", [("gemini-2.5-flash", "GEMINI_API_KEY"), ("claude-sonnet-4-5", "ANTHROPIC_API_KEY")])
+def test_replayed_gemini_answers_reproduce_the_recorded_voc(replay, model, key, monkeypatch, tmp_path):
+    """Through each SDK and the replay server's Gemini/Anthropic routes, GVL gets the paper's values back."""
+    from tests.conftest import shared_path
+    from tests.gvl_site import load_recorded, recorded_files
+
+    monkeypatch.setenv(key, "replay-key")
+    backend = make_backend(model, base_url=replay.root, timeout=60)
+    for path in recorded_files(shared_path("data", "gvl_site"))[:4]:
+        recording = load_recorded(path)
+        trajectory = load_trajectory(np.stack(recording.frames), "the task", id=recording.name)
+        prediction = GVL(backend, num_frames=len(recording.frames), cache=False).predict(trajectory)
+        assert prediction.status == "ok", (recording.name, prediction.raw)
+        assert prediction.voc == pytest.approx(recording.voc, abs=0.02), recording.name
+        assert [round(v * 100) for v in prediction.values] == [round(v) for v in recording.values]

@@ -152,7 +152,7 @@ def test_bad_settings_fail_at_construction():
 
 def test_hub_weights_are_never_downloaded():
     with pytest.raises(InputError, match="not available locally"):
-        EmbeddingValue(encoder="hf:openai/clip-vit-base-patch32")
+        EmbeddingValue(encoder="hf:gvl-tests/not-in-any-cache-clip")  # a hub id: looked up locally only
     with pytest.raises(InputError, match="open_clip"):
         EmbeddingValue(encoder="open_clip:ViT-B-32/laion2b_s34b_b79k")
 

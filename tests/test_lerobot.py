@@ -134,6 +134,7 @@ def test_episode_ranges_are_half_open_and_clipped(available, lo, hi):
 # --------------------------------------------------------------------------- LeRobot's own code
 
 
+@pytest.mark.slow
 def test_lerobot_writer_v21_is_read_back(tmp_path):
     """A v2.1 dataset written by LeRobot (AV1 video, its own metadata) read by our reader."""
     lerobot_dataset = pytest.importorskip("lerobot.datasets.lerobot_dataset")
@@ -171,3 +172,10 @@ def test_lerobot_reader_reads_our_v21(tmp_path):
     assert table["frame_index"] == [t for n in LENGTHS for t in range(n)]
     starts = ds.episode_data_index["from"].tolist()
     assert starts == [0, 5, 12, 18]
+
+
+def test_hub_repo_id_offline_is_a_clear_error(monkeypatch):
+    pytest.importorskip("huggingface_hub")
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(InputError, match="could not fetch from the Hugging Face hub"):
+        open_dataset("lerobot/surely_not_cached_here")

@@ -50,6 +50,8 @@ def test_plot_values_checks_alignment_and_handles_missing_values(tmp_path):
     plot_values(([0, 4, 8], [None, None, None]), _frames(3), tmp_path / "f.pdf")
     assert (tmp_path / "f.pdf").read_bytes()[:4] == b"%PDF"
     plot_values(([0, 4, 8], [0.1, 0.5, 0.9]), None, tmp_path / "f.svg")
+    # an episode that failed before sampling: no frames, no values, still a picture
+    _png_size(plot_values({"frame_indices": [], "values": [], "uncertainty": None, "voc": None}, []))
     assert b"<svg" in (tmp_path / "f.svg").read_bytes()[:500]
 
 

@@ -57,7 +57,7 @@ def _images(html: str) -> list[bytes]:
 
 def test_report_is_self_contained_and_escaped(report_html):
     html = report_html
-    assert "<script>" not in html and "onerror=alert" not in html.replace("onerror=alert(1)&gt;", "")
+    assert "<script" not in html and "<img src=x" not in html  # no dataset string as markup
     assert "&lt;script&gt;document.title=" in html and "&lt;img src=x onerror=alert(1)&gt;" in html
     assert not re.search(r'(src|href)="(?!data:)', html)  # nothing fetched from anywhere
     images = _images(html)

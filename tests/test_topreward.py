@@ -11,12 +11,21 @@ from hypothesis import given, strategies as st
 from gvl.backends.openai import OpenAIBackend
 from gvl.errors import InputError
 from gvl.estimators import make_estimator
-from gvl.estimators.topreward import OPENAI_OPTIONS, STATEMENT, TOPReward, normalise, prefix_ends, true_logprob
+from gvl.estimators.topreward import (
+    GEMINI_OPTIONS,
+    OPENAI_OPTIONS,
+    STATEMENT,
+    TOPReward,
+    backend_options,
+    normalise,
+    prefix_ends,
+    true_logprob,
+)
 from gvl.pricing import PriceTable
 from gvl.sources import load_trajectory
 from tests.openai_server import ok, openai_server  # noqa: F401
 from tests.tiny_models import tiny_model  # noqa: F401
-from tests.wire_servers import openai_parts
+from tests.wire_servers import gemini_ok, gemini_parts, gemini_server, openai_parts  # noqa: F401
 
 
 def trajectory(n: int = 6, task: str | None = "open the drawer"):
@@ -88,15 +97,18 @@ def test_logprobs_match_a_direct_forward_pass(local):
     expected = [direct_logprob_true(local, p) for p in estimator.prompts(trajectory())]
     assert raw == pytest.approx(expected, abs=1e-4)
     assert prediction.status == "ok" and prediction.estimator == "topreward"
-    assert prediction.frame_indices == (0, 2, 5) or prediction.frame_indices == (0, 3, 5)
+    assert prediction.frame_indices == tuple(prefix_ends(6, 3))
     assert min(prediction.values) == 0.0 and max(prediction.values) == 1.0
     assert prediction.voc is not None
+    assert prediction.usage.input_tokens > 0 and prediction.usage.output_tokens == 3  # one "True" per prefix
 
 
 def test_each_prefix_shows_its_frames_then_the_statement(local):
     prompts = TOPReward(local, num_frames=6).prompts(trajectory())
     assert [len(p.images) for p in prompts] == [1, 2, 3, 4, 5, 6]
-    assert prompts[0].parts[-1].text == STATEMENT.format(instruction="open the drawer")
+    assert prompts[0].parts[-1].text == STATEMENT.format(instruction="open the drawer.")
+    assert prompts[0].parts[-1].text.endswith("open the drawer. Decide whether the above statement is True or not. "
+                                              "The answer is:")
     capped = TOPReward(local, num_frames=6, max_prefix_frames=3).prompts(trajectory())
     assert [len(p.images) for p in capped] == [1, 2, 3, 3, 3, 3]
 
@@ -166,3 +178,31 @@ def test_no_task_is_an_error_prediction_not_an_exception(openai_server):
     backend = OpenAIBackend("qwen3-vl", base_url=openai_server.base_url, **OPENAI_OPTIONS)
     prediction = TOPReward(backend, cache=False).predict(trajectory(task=None))
     assert prediction.status == "error" and "task" in prediction.raw and openai_server.count == 0
+
+
+def test_gemini_logprobs_work_the_same_way(gemini_server):
+    from gvl.backends.gemini import GeminiBackend
+
+    def reply(request):
+        frames = sum(kind == "image" for kind, _ in gemini_parts(request.body))
+        p_true = min(0.95, 0.1 * frames)
+        top = [{"token": "True", "logProbability": math.log(p_true)},
+               {"token": "False", "logProbability": math.log(1 - p_true)}]
+        answer = gemini_ok(top[0]["token"] if p_true >= 0.5 else top[1]["token"], usage=(50 * frames, 1))
+        answer.body["candidates"][0]["logprobsResult"] = {
+            "topCandidates": [{"candidates": top}], "chosenCandidates": [top[0] if p_true >= 0.5 else top[1]]}
+        return answer
+
+    gemini_server.handler = reply
+    backend = GeminiBackend("gemini-2.0-flash", api_key="k", base_url=gemini_server.base_url, **GEMINI_OPTIONS)
+    prediction = TOPReward(backend, num_frames=6, cache=False).predict(trajectory())
+    assert json.loads(prediction.raw)["logprob_true"] == pytest.approx([math.log(0.1 * k) for k in range(1, 7)])
+    assert prediction.voc == pytest.approx(1.0)
+    config = gemini_server.requests[0].body["generationConfig"]
+    assert config["responseLogprobs"] is True and config["logprobs"] == 20 and config["maxOutputTokens"] == 1
+    assert gemini_server.problems == []
+
+
+def test_backend_options_per_family():
+    assert backend_options("openai") == OPENAI_OPTIONS and backend_options("gemini") == GEMINI_OPTIONS
+    assert backend_options("transformers") == {}

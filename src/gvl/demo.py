@@ -130,7 +130,8 @@ def run_demo(out: Path = DEFAULT_OUT, *, config: GenerationConfig = DEMO_CONFIG,
     from gvl.sim.dataset import SimDataset
 
     out = Path(out)
-    folder = Path(dataset) if dataset else out / DATASET_FOLDER
+    # Absolute, because the run rows name it as their source and reports reopen it from anywhere.
+    folder = (Path(dataset) if dataset else out / DATASET_FOLDER).resolve()
     if dataset is None:
         require_sim()
         generated = ensure_dataset(folder, config, say, on_episode)

@@ -8,11 +8,14 @@ download in the middle of a batch.
 
 Every encoder returns unit-length float32 rows, so a dot product is a cosine similarity.
 Models are loaded once per process (`load_encoder` is cached): a batch of thousands of
-episodes pays the start-up once.
+episodes pays the start-up once. Forward passes are serialised by a lock: torch already
+spreads one pass over every core, and episodes scored in parallel threads would otherwise
+oversubscribe the CPU (on 2 busy cores, 2-3x slower than taking turns).
 """
 from __future__ import annotations
 
 import functools
+import threading
 from pathlib import Path
 from typing import Protocol, Sequence, runtime_checkable
 
@@ -27,6 +30,7 @@ _IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 _IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 _LITE0_SIZE = 224  # the port's "same" padding is fixed for this input size
 _BATCH = 16  # frames per forward pass: bounds memory on long trajectories
+_FORWARD = threading.Lock()  # one forward pass at a time per process (see the module docstring)
 
 
 @runtime_checkable
@@ -101,7 +105,9 @@ class EfficientNetLite0:
         rows = []
         with self._torch.inference_mode():
             for start in range(0, len(images), _BATCH):
-                maps = self._model.extract_features(self._pixels(images[start:start + _BATCH]))
+                pixels = self._pixels(images[start:start + _BATCH])
+                with _FORWARD:
+                    maps = self._model.extract_features(pixels)
                 rows.append(maps.mean(dim=(2, 3)).numpy())
         return _unit_rows(np.concatenate(rows))
 
@@ -146,7 +152,9 @@ class HuggingFaceImageText:
         with self._torch.inference_mode():
             for start in range(0, len(images), _BATCH):
                 inputs = self._processor(images=list(images[start:start + _BATCH]), return_tensors="pt")
-                rows.append(self._pooled(self._model.get_image_features(pixel_values=inputs["pixel_values"])).float().numpy())
+                with _FORWARD:
+                    features = self._model.get_image_features(pixel_values=inputs["pixel_values"])
+                rows.append(self._pooled(features).float().numpy())
         return _unit_rows(np.concatenate(rows))
 
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
@@ -155,7 +163,8 @@ class HuggingFaceImageText:
             context = self._model.config.text_config.max_position_embeddings
             inputs = self._processor(text=list(texts), padding="max_length", truncation=True,
                                      max_length=context, return_tensors="pt")
-            features = self._model.get_text_features(**{k: v for k, v in inputs.items() if k in ("input_ids", "attention_mask")})
+            with _FORWARD:
+                features = self._model.get_text_features(**{k: v for k, v in inputs.items() if k in ("input_ids", "attention_mask")})
         return _unit_rows(self._pooled(features).float().numpy())
 
 
@@ -192,12 +201,14 @@ class OpenClipImageText:
         with self._torch.inference_mode():
             for start in range(0, len(images), _BATCH):
                 pixels = self._torch.stack([self._preprocess(Image.fromarray(i)) for i in images[start:start + _BATCH]])
-                rows.append(self._model.encode_image(pixels).float().numpy())
+                with _FORWARD:
+                    rows.append(self._model.encode_image(pixels).float().numpy())
         return _unit_rows(np.concatenate(rows))
 
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
-        with self._torch.inference_mode():
-            return _unit_rows(self._model.encode_text(self._tokenizer(list(texts))).float().numpy())
+        tokens = self._tokenizer(list(texts))
+        with self._torch.inference_mode(), _FORWARD:
+            return _unit_rows(self._model.encode_text(tokens).float().numpy())
 
 
 @functools.lru_cache(maxsize=4)

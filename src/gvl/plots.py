@@ -21,8 +21,8 @@ from PIL import Image
 
 from gvl.types import Prediction
 
-THUMBNAIL_PX = 96
-MAX_THUMBNAILS = 15
+THUMBNAIL_PX = 128
+MAX_THUMBNAILS = 12
 
 
 @dataclass(frozen=True)
@@ -77,13 +77,13 @@ def plot_values(
     """The value curve over time, above the frames in true order and in predicted order.
 
     `thumbnails` are RGB frames aligned with the curve's `frame_indices` (one per sampled
-    frame; `None` draws the curve alone). The second strip sorts the same frames by
+    frame; `None` or empty draws the curve alone). The second strip sorts the same frames by
     predicted value: when it reads like the first, the model ordered the episode right
     (VOC near 1), and where it does not, the reader sees which frames confused it.
     Frames without a value are left out of the predicted-order strip.
     """
     c = as_curve(curve)
-    if thumbnails is not None and len(thumbnails) != len(c.frame_indices):
+    if thumbnails and len(thumbnails) != len(c.frame_indices):
         raise ValueError(f"{len(thumbnails)} thumbnails for {len(c.frame_indices)} frames")
     chosen = _spread(len(thumbnails), max_thumbnails) if thumbnails else []
     small = [_shrink(thumbnails[i]) for i in chosen]
@@ -231,7 +231,8 @@ def plot_ranking(
     title: str | None = "mean VOC per dataset (95% bootstrap interval)",
 ) -> bytes:
     """Horizontal bars, best dataset on top, with interval whiskers: the paper's OXE ranking."""
-    order = np.argsort(np.asarray(means, dtype=float))
+    raw = np.asarray(means, dtype=float)
+    order = np.argsort(np.where(np.isnan(raw), -np.inf, raw), kind="stable")  # unscored at the bottom
     fig = Figure(figsize=(7, 1.2 + 0.35 * len(names)), layout="constrained")
     ax = fig.add_subplot()
     m = np.asarray(means, dtype=float)[order]

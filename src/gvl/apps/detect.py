@@ -3,7 +3,8 @@
 A failed episode is hard to re-order (repeated, irregular frames), so its VOC is low.
 This module turns run rows into per-episode decisions and, where success labels exist,
 the metrics a paper reports: accuracy, precision, recall, F1, AUROC, the paper's
-threshold sweep, the ROC curve and a threshold calibrated on a held-out-checked subset.
+threshold sweep, the ROC curve and a threshold calibrated on a labelled subset and
+checked on the rest.
 """
 from __future__ import annotations
 
@@ -96,7 +97,10 @@ def detect(
         return Detection(threshold, failed_policy, tuple(decisions), excluded, None, None, (), None, None)
     scores = [d.score for d in known]
     truth = [bool(d.label) for d in known]
-    calibration = calibrate_threshold(scores, truth, calibrate, seed, objective) if calibrate else None
+    try:
+        calibration = calibrate_threshold(scores, truth, calibrate, seed, objective) if calibrate else None
+    except ValueError as exc:  # too few labelled episodes, or a fraction outside (0, 1)
+        raise InputError(f"cannot calibrate a threshold: {exc}") from exc
     return Detection(
         threshold, failed_policy, tuple(decisions), excluded,
         classify([d.predicted for d in known], truth), auroc(scores, truth),

@@ -10,7 +10,7 @@ import csv
 import io
 import math
 from dataclasses import asdict, dataclass
-from typing import Callable, Literal, Sequence
+from typing import Literal, Sequence
 
 from gvl.apps.metrics import bootstrap_mean_ci, vocs_for_mean
 from gvl.apps.rundir import Row, Run, dataset_name, failed
@@ -48,10 +48,9 @@ def rank_datasets(
     """
     groups: dict[str, list[Row]] = {}
     for run in runs:
-        key: Callable[[Row], str] = (lambda row, run=run: run.name) if by == "run" else (
-            lambda row, run=run: dataset_name(row, run))
         for row in run.rows:
-            groups.setdefault(key(row), []).append(row)
+            name = run.name if by == "run" else dataset_name(row, run)
+            groups.setdefault(name, []).append(row)
     ranks = []
     for name, rows in groups.items():
         vocs = [None if failed(row) else float(row["voc"]) for row in rows]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import functools
+import os
 from typing import Any, Mapping
 
 from gvl.backends.openai import retry_after_seconds
@@ -77,6 +78,8 @@ class AnthropicBackend:
         self.timeout = timeout
         self.max_tokens = max_tokens
         self.temperature = temperature
+        if not (api_key or os.environ.get("ANTHROPIC_API_KEY") or os.environ.get("ANTHROPIC_AUTH_TOKEN")):
+            raise InputError("no Anthropic API key: set ANTHROPIC_API_KEY or pass api_key")
         try:
             self._client = self._sdk.Anthropic(api_key=api_key, base_url=base_url, timeout=timeout, max_retries=0)
         except self._sdk.AnthropicError as exc:

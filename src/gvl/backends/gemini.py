@@ -23,7 +23,7 @@ from gvl.errors import (
     RequestTimeout,
     ServerError,
 )
-from gvl.types import Completion, Prompt, TextPart, Usage
+from gvl.types import Completion, Prompt, TextPart, TokenLogprob, Usage
 
 # Finish reasons in OpenAI's vocabulary, which the rest of gvl reads: a blocked answer is
 # "content_filter" whatever the provider called it.
@@ -69,12 +69,29 @@ def _retry_delay(details: Any) -> float | None:
     return None
 
 
+def _logprobs(result: Any) -> tuple[TokenLogprob, ...] | None:
+    """Gemini's chosen tokens with their top alternatives, as OpenAI-style token log-probabilities."""
+    if result is None or not result.chosen_candidates:
+        return None
+    tops = result.top_candidates or []
+    out = []
+    for i, chosen in enumerate(result.chosen_candidates):
+        alternatives = (tops[i].candidates or []) if i < len(tops) else []
+        out.append(TokenLogprob(
+            token=chosen.token or "", logprob=float(chosen.log_probability or 0.0),
+            top=tuple((alt.token or "", float(alt.log_probability or 0.0)) for alt in alternatives),
+        ))
+    return tuple(out)
+
+
 class GeminiBackend:
     """`GeminiBackend("gemini-2.5-flash")`; key from `api_key`, $GEMINI_API_KEY or $GOOGLE_API_KEY.
 
     `vertexai=True` (with `project`, `location`) goes through Vertex AI with application
     default credentials instead of an API key. `timeout` is in seconds.
     `thinking_budget` caps Gemini 2.5's hidden reasoning tokens (billed as output).
+    `logprobs`/`top_logprobs` ask for token log-probabilities (models that offer them),
+    which the TOPReward estimator reads.
     """
 
     family = "gemini"
@@ -92,11 +109,15 @@ class GeminiBackend:
         vertexai: bool = False,
         project: str | None = None,
         location: str | None = None,
+        logprobs: bool = False,
+        top_logprobs: int = 0,
     ):
         genai, self._errors, self._types = _import_sdk()
         self._options = dict(api_key=api_key, base_url=base_url, timeout=timeout, temperature=temperature,
                              max_tokens=max_tokens, thinking_budget=thinking_budget, vertexai=vertexai,
-                             project=project, location=location)
+                             project=project, location=location, logprobs=logprobs, top_logprobs=top_logprobs)
+        self.logprobs = logprobs
+        self.top_logprobs = top_logprobs
         self.model = model
         self.base_url = base_url
         self.timeout = timeout
@@ -132,6 +153,8 @@ class GeminiBackend:
             "thinking_budget": self.thinking_budget,
             "vertexai": self.vertexai,
             "base_url": self.base_url,
+            "logprobs": self.logprobs,
+            "top_logprobs": self.top_logprobs,
         }
 
     # ------------------------------------------------------------------ request
@@ -157,6 +180,8 @@ class GeminiBackend:
             max_output_tokens=self.max_tokens,
             candidate_count=1,
             thinking_config=thinking,
+            response_logprobs=True if self.logprobs else None,
+            logprobs=self.top_logprobs if self.logprobs and self.top_logprobs else None,
         )
 
     def complete(self, prompt: Prompt) -> Completion:
@@ -189,7 +214,9 @@ class GeminiBackend:
             input_tokens=(meta.prompt_token_count or 0) if meta else 0,
             output_tokens=((meta.candidates_token_count or 0) + (meta.thoughts_token_count or 0)) if meta else 0,
         )
-        return Completion(text=text, usage=usage, model=response.model_version or self.model, finish_reason=finish)
+        logprobs = _logprobs(candidate.logprobs_result) if candidate is not None and self.logprobs else None
+        return Completion(text=text, usage=usage, model=response.model_version or self.model, finish_reason=finish,
+                          logprobs=logprobs)
 
     def _map_api_error(self, exc: Any) -> BackendError:
         code = int(exc.code or 0)

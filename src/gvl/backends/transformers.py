@@ -226,12 +226,14 @@ class TransformersBackend:
 
     # ------------------------------------------------------------------ scoring
 
-    def score_continuation(self, prompt: Prompt, continuation: str) -> tuple[TokenLogprob, ...]:
-        """Log-probabilities of `continuation`'s tokens as the start of the model's answer.
+    def score_continuation(self, prompt: Prompt, continuation: str) -> Completion:
+        """`continuation` as the start of the model's answer, with its tokens' log-probabilities.
 
         One forward pass over the chat-templated prompt followed by the continuation; the
         log-softmax of the logits before each continuation token gives its log-probability
-        (the sum is log P(continuation | prompt)). `top` holds the most likely alternatives.
+        (their sum is log P(continuation | prompt)), each with the most likely alternatives
+        in `top`. The result is a `Completion` whose `logprobs` are those tokens and whose
+        usage counts the prompt and the scored tokens; nothing is generated.
         """
         torch, _ = _import_stack()
         processor, model = self.load()
@@ -250,7 +252,9 @@ class TransformersBackend:
                 inputs[name] = torch.cat([value, fill.to(value.dtype)], dim=1)
         with self._lock, torch.inference_mode():
             logits = model(**inputs).logits[0, width - 1: width - 1 + len(tokens)].float()
-        return _token_logprobs(torch, tokenizer, torch.log_softmax(logits, dim=-1), tokens, max(self.top_logprobs, 5))
+        logprobs = _token_logprobs(torch, tokenizer, torch.log_softmax(logits, dim=-1), tokens, max(self.top_logprobs, 5))
+        return Completion(text=continuation, usage=Usage(width, len(tokens)), model=self.model,
+                          finish_reason="scored", logprobs=logprobs)
 
 
 def _stop_ids(model: Any, tokenizer: Any) -> list[int]:

@@ -30,16 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from rich.table import Table
+    from rich.table import Column, Table
     from rich.text import Text
 
     from gvl.apps.detect import METRIC_HEADER, detect, detection_json, metric_cells, read_labels, sweep_rows
     from gvl.apps.rundir import load_run
 
-    if args.calibrate is not None and not 0 < args.calibrate < 1:
-        from gvl.errors import InputError
-
-        raise InputError(f"--calibrate {args.calibrate}: must be a fraction between 0 and 1")
     labels = read_labels(args.labels) if args.labels else None
     d = detect(load_run(args.run).rows, args.threshold, labels,
                failed_policy="exclude" if args.exclude_failed else "failure",
@@ -50,24 +46,23 @@ def run(args: argparse.Namespace) -> int:
     console.print(f"{len(d.decisions)} episodes, {sum(x.predicted for x in d.decisions)} predicted successful "
                   f"at VOC > {d.threshold:g}; {failed_note}")
     if args.episodes:
-        table = Table("episode", "VOC", "predicted", "label")
+        table = Table("episode", Column("VOC", justify="right"), "predicted", "label")
         for x in d.decisions:
             table.add_row(Text(x.episode_id), "failed" if x.voc is None else f"{x.voc:.3f}",
                           "success" if x.predicted else "failure",
                           "" if x.label is None else ("success" if x.label else "failure"))
         console.print(table)
-    if d.result is None:
+    if d.result is None and labels is not None:
+        console.print(f"none of the {len(labels)} labels in {args.labels} names an episode of this run "
+                      "(matched by episode_id, then episode_index)")
+    elif d.result is None:
         console.print("no success labels: pass --labels FILE to compute accuracy, precision, recall, F1 and AUROC")
     else:
         console.print(f"{len(d.labelled)} labelled episodes; AUROC {d.auroc:.3f}")
-        chosen = Table(*METRIC_HEADER, title="at the chosen threshold")
-        chosen.add_row(*metric_cells(d.threshold, d.result.predicted_success, d.result))
-        console.print(chosen)
-        header, *cells = sweep_rows(d)
-        sweep = Table(*header, title="threshold sweep (paper: -1, 0, 0.25, 0.5, 0.75)")
-        for row in cells:
-            sweep.add_row(*row)
-        console.print(sweep)
+        console.print(_numbers_table([list(METRIC_HEADER),
+                                      metric_cells(d.threshold, d.result.predicted_success, d.result)],
+                                     "at the chosen threshold"))
+        console.print(_numbers_table(sweep_rows(d), "threshold sweep (paper: -1, 0, 0.25, 0.5, 0.75)"))
     if d.calibration is not None:
         c = d.calibration
         console.print(f"calibrated threshold {c.threshold:.3f} (max {c.objective} on {len(c.calibration_indices)} "
@@ -86,3 +81,12 @@ def run(args: argparse.Namespace) -> int:
         plot_voc_histogram([x.score for x in d.decisions], [x.label for x in d.decisions], args.histogram,
                            threshold=d.threshold)
     return 0
+
+
+def _numbers_table(rows: list[list[str]], title: str):
+    from rich.table import Column, Table
+
+    table = Table(*(Column(name, justify="right") for name in rows[0]), title=title)
+    for row in rows[1:]:
+        table.add_row(*row)
+    return table

@@ -20,6 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from gvl.apps.report import write_report
     from gvl.apps.rundir import load_run
+    from gvl.errors import InputError
+
+    if args.max_episodes < 0:
+        raise InputError(f"--max-episodes {args.max_episodes}: must be 0 or more")
 
     path = write_report(load_run(args.run), args.output or args.run / "report.html", threshold=args.threshold,
                         max_episodes=args.max_episodes, seed=args.seed)

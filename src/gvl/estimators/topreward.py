@@ -10,11 +10,12 @@ is nothing to misformat; what it needs is token log-probabilities:
 
 - a local model (`TransformersBackend`): `score_continuation` scores "True" exactly by a
   forward pass;
-- an OpenAI-compatible server that returns logprobs (vLLM, SGLang): one generated token
-  with `top_logprobs`; P("True") is read among the alternatives of that token (every
-  token that is "True" up to surrounding whitespace counts). When "True" is not among
-  them its log-probability is unknown (below the last alternative): that prefix stays
-  NaN, flagged `true_not_in_top_logprobs`, rather than getting a made-up value.
+- an OpenAI-compatible server that returns logprobs (vLLM, SGLang), or a Gemini model
+  that does (`response_logprobs`): one generated token with its top alternatives;
+  P("True") is read among them (every token that is "True" up to surrounding whitespace
+  counts). When "True" is not among them its log-probability is unknown (below the last
+  alternative): that prefix stays NaN, flagged `true_not_in_top_logprobs`, rather than
+  getting a made-up value.
 
 The `Prediction` is the same as GVL's (values in time order, VOC, status, attempts), so
 every application works on it unchanged; `raw` holds the unnormalised log-probabilities.
@@ -48,9 +49,20 @@ ANSWER = "True"
 OPENAI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0}
 
 
+def as_sentence(task: str) -> str:
+    """The instruction as a sentence, so the statement reads "... open the drawer. Decide ..."."""
+    task = " ".join(task.split())
+    return task if task.endswith((".", "!", "?")) else task + "."
+
+
+# Gemini's equivalent; its thinking models must not spend the one token on reasoning.
+GEMINI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0,
+                                  "thinking_budget": 0}
+
+
 def backend_options(family: str) -> dict[str, Any]:
-    """Extra `make_backend` options TOPReward needs from a backend family (see OPENAI_OPTIONS)."""
-    return dict(OPENAI_OPTIONS) if family == "openai" else {}
+    """Extra `make_backend` options TOPReward needs from a backend family (none for local models)."""
+    return dict({"openai": OPENAI_OPTIONS, "gemini": GEMINI_OPTIONS}.get(family, {}))
 
 
 def prefix_ends(num_sampled: int, num_prefixes: int | None) -> list[int]:
@@ -121,7 +133,7 @@ class TOPReward:
             raise InputError(
                 f"TOPReward needs token log-probabilities, which backend {type(inner).__name__} "
                 f"({inner.model}) does not return: use a transformers model, or an OpenAI-compatible "
-                f"server with logprobs, e.g. OpenAIBackend(model, base_url=..., **OPENAI_OPTIONS)"
+                f"server or Gemini model with logprobs: make_backend(model, ..., **backend_options(family))"
             )
         self.num_frames = num_frames
         self.num_prefixes = num_prefixes
@@ -150,7 +162,7 @@ class TOPReward:
         if self.max_prefix_frames is not None and len(images) > self.max_prefix_frames:
             shown = [images[i] for i in sample_indices(len(images), self.max_prefix_frames)]
         parts = [ImagePart(data) for data in shown]
-        parts.append(TextPart(STATEMENT.format(instruction=task.strip())))
+        parts.append(TextPart(STATEMENT.format(instruction=as_sentence(task))))
         return Prompt(tuple(parts))
 
     def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
@@ -164,12 +176,14 @@ class TOPReward:
         """(log P(True) or None, attempts, usage, cost, problem) for one prefix."""
         if self._scores_directly:
             try:
-                tokens = self.client.backend.score_continuation(prompt, ANSWER)
+                scored = self.client.backend.score_continuation(prompt, ANSWER)
             except BackendError as exc:
                 return None, (Attempt(1, exc.outcome, str(exc)[:200]),), Usage(), None, "error"
             except Exception as exc:  # a local model's failure (out of memory, say) must not stop a batch
                 return None, (Attempt(1, "error", f"{type(exc).__name__}: {exc}"[:200]),), Usage(), None, "error"
-            return float(sum(t.logprob for t in tokens)), (Attempt(1, "ok"),), Usage(), None, ""
+            cost = self.client.prices.cost(self.model, scored.usage) if self.client.prices is not None else None
+            return (float(sum(t.logprob for t in scored.logprobs)), (Attempt(1, "ok", usage=scored.usage),),
+                    scored.usage, cost, "")
         exchange = self.client.complete(prompt)
         if exchange.completion is None:
             return None, exchange.attempts, exchange.usage, exchange.cost, "error"

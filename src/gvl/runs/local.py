@@ -22,15 +22,18 @@ def run_bounded(items: Iterable[T], work: Callable[[T], R], concurrency: int) ->
     source = iter(items)
     with ThreadPoolExecutor(max_workers=max(1, concurrency), thread_name_prefix="gvl-score") as pool:
         pending: set[Future] = set()
-        for item in source:
-            pending.add(pool.submit(work, item))
-            if len(pending) >= concurrency:
-                break
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                yield future.result()
+
+        def refill() -> None:
             for item in source:
                 pending.add(pool.submit(work, item))
                 if len(pending) >= concurrency:
-                    break
+                    return
+
+        refill()
+        while pending:
+            done, rest = wait(pending, return_when=FIRST_COMPLETED)
+            pending.clear()
+            pending.update(rest)
+            refill()  # before handing results over: the caller's journaling must not leave slots idle
+            for future in done:
+                yield future.result()

@@ -23,7 +23,7 @@ import math
 import os
 import threading
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 import pyarrow as pa
@@ -137,38 +137,50 @@ def error_row(trajectory: Trajectory, message: str, estimator: str, model: str |
     return row
 
 
-def summarize(rows: Iterator[Mapping[str, Any]]) -> dict[str, Any]:
-    """Counts by status, mean VOC (over answered episodes, and counting failures as -1), tokens, cost."""
-    counts: dict[str, int] = {}
-    vocs: list[float] = []
-    penalised: list[float] = []
-    tokens_in = tokens_out = 0
-    cost = 0.0
-    priced = False
-    for row in rows:
-        counts[row["status"]] = counts.get(row["status"], 0) + 1
+class Summary:
+    """Counts by status, mean VOC (over answered episodes, and counting failures as -1), tokens, cost;
+    accumulated row by row so a summary of a million episodes holds a few numbers, not the rows."""
+
+    def __init__(self):
+        self.counts: dict[str, int] = {}
+        self.voc_sum = self.penalised_sum = 0.0
+        self.answered = 0
+        self.input_tokens = self.output_tokens = 0
+        self.cost: float | None = None
+
+    def add(self, row: Mapping[str, Any]) -> None:
+        self.counts[row["status"]] = self.counts.get(row["status"], 0) + 1
         voc = row.get("voc")
         if row["status"] not in FAILED_STATUSES and voc is not None:
-            vocs.append(voc)
-            penalised.append(voc)
+            self.voc_sum += voc
+            self.penalised_sum += voc
+            self.answered += 1
         else:
-            penalised.append(-1.0)
-        tokens_in += row.get("input_tokens") or 0
-        tokens_out += row.get("output_tokens") or 0
+            self.penalised_sum -= 1.0
+        self.input_tokens += row.get("input_tokens") or 0
+        self.output_tokens += row.get("output_tokens") or 0
         if row.get("cost") is not None:
-            cost += row["cost"]
-            priced = True
-    total = sum(counts.values())
-    return {
-        "episodes": total,
-        "statuses": dict(sorted(counts.items())),
-        "failed": sum(n for s, n in counts.items() if s in FAILED_STATUSES),
-        "mean_voc": float(np.mean(vocs)) if vocs else None,
-        "mean_voc_failures_as_minus_one": float(np.mean(penalised)) if penalised else None,
-        "input_tokens": tokens_in,
-        "output_tokens": tokens_out,
-        "cost": cost if priced else None,
-    }
+            self.cost = (self.cost or 0.0) + row["cost"]
+
+    def result(self) -> dict[str, Any]:
+        total = sum(self.counts.values())
+        return {
+            "episodes": total,
+            "statuses": dict(sorted(self.counts.items())),
+            "failed": sum(n for s, n in self.counts.items() if s in FAILED_STATUSES),
+            "mean_voc": self.voc_sum / self.answered if self.answered else None,
+            "mean_voc_failures_as_minus_one": self.penalised_sum / total if total else None,
+            "input_tokens": self.input_tokens,
+            "output_tokens": self.output_tokens,
+            "cost": self.cost,
+        }
+
+
+def summarize(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    summary = Summary()
+    for row in rows:
+        summary.add(row)
+    return summary.result()
 
 
 # --------------------------------------------------------------------------- the directory
@@ -197,6 +209,7 @@ class RunStore:
                     "use another --output or delete that folder")
         _write_atomic(config_path, json.dumps(self.config, indent=2, sort_keys=True))
         self.journal = self.root / JOURNAL
+        self._framed: set[int] = set()  # episodes with frames: the frame-signals selection, known without a pass
         self._offsets = self._recover()
         self._file = open(self.journal, "ab")
 
@@ -215,7 +228,10 @@ class RunStore:
                 try:
                     if not line.endswith(b"\n"):
                         raise ValueError("torn line")
-                    offsets[int(json.loads(line)["episode_index"])] = start
+                    row = json.loads(line)
+                    offsets[int(row["episode_index"])] = start
+                    if row.get("num_frames_total"):
+                        self._framed.add(int(row["episode_index"]))
                 except (ValueError, KeyError):
                     break
                 good_end = f.tell()
@@ -241,6 +257,8 @@ class RunStore:
             self._file.flush()
             os.fsync(self._file.fileno())
             self._offsets[episode] = offset
+            if row.get("num_frames_total"):
+                self._framed.add(episode)
 
     def rows(self) -> Iterator[dict[str, Any]]:
         """Journaled rows in episode order, read one at a time."""
@@ -256,12 +274,47 @@ class RunStore:
             self._file.close()
 
     def finalize(self, extra_summary: Mapping[str, Any] | None = None, provenance: Mapping[str, Any] | None = None) -> dict:
-        """Write episodes.parquet, frame_signals.parquet and summary.json from the journal."""
-        write_episodes_parquet(self.rows(), self.root / EPISODES)
-        write_run_frame_signals(self.rows, self.root / FRAME_SIGNALS, provenance or {"config": self.config})
-        summary = {**summarize(self.rows()), **_plain(dict(extra_summary or {}))}
-        _write_atomic(self.root / SUMMARY, json.dumps(summary, indent=2, sort_keys=True))
-        return summary
+        """Write episodes.parquet, frame_signals.parquet and summary.json in one pass over the journal."""
+        with self._lock:
+            selection = sorted(self._framed)
+        summary = Summary()
+        signals = _SignalRows(FrameSignalsWriter(self.root / FRAME_SIGNALS, {SIGNAL: GVL_PROGRESS},
+                                                 provenance or {"config": self.config}, selection))
+
+        def each(rows: Iterator[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+            for row in rows:
+                summary.add(row)
+                signals.add(row)
+                yield row
+
+        try:
+            write_episodes_parquet(each(self.rows()), self.root / EPISODES)
+        except BaseException:
+            signals.writer.abort()
+            raise
+        signals.writer.close()
+        result = {**summary.result(), **_plain(dict(extra_summary or {}))}
+        _write_atomic(self.root / SUMMARY, json.dumps(result, indent=2, sort_keys=True))
+        return result
+
+
+class _SignalRows:
+    """Episode rows to frame-signal rows: a frame's global `index` is the dataset's own
+    (`index_offset` from a LeRobot source), else the running count of frames so far."""
+
+    def __init__(self, writer: FrameSignalsWriter):
+        self.writer = writer
+        self.next_index = 0
+
+    def add(self, row: Mapping[str, Any]) -> None:
+        n = int(row.get("num_frames_total") or 0)
+        if n <= 0:
+            return
+        offset = (row.get("metadata") or {}).get("index_offset")
+        offset = self.next_index if offset is None else int(offset)
+        values = interpolate_to_frames(row.get("frame_indices") or [], row.get("values") or [], n)
+        self.writer.write_episode(episode_table(int(row["episode_index"]), offset, {SIGNAL: values}))
+        self.next_index = offset + n
 
 
 def write_episodes_parquet(rows: Iterator[Mapping[str, Any]], path: Path, batch: int = 256) -> None:
@@ -275,37 +328,6 @@ def write_episodes_parquet(rows: Iterator[Mapping[str, Any]], path: Path, batch:
                 buffer = []
         writer.write_table(pa.Table.from_pylist(buffer, schema=EPISODE_SCHEMA))
     os.replace(tmp, path)
-
-
-def write_run_frame_signals(rows: Callable[[], Iterator[Mapping[str, Any]]], path: Path,
-                            provenance: Mapping[str, Any]) -> None:
-    """Every frame of every journaled episode, `gvl_progress` interpolated between sampled frames.
-
-    A frame's global `index` is the dataset's own (`index_offset` from a LeRobot source),
-    else the running count of frames over the episodes in order.
-    """
-    # Two passes over `rows()`: the episode selection heads the file, the frames follow.
-    selection = [span[0] for span in _episode_spans(rows())]
-    writer = FrameSignalsWriter(path, {SIGNAL: GVL_PROGRESS}, provenance, selection)
-    try:
-        for episode, offset, n, frames, values in _episode_spans(rows()):
-            writer.write_episode(episode_table(episode, offset, {SIGNAL: interpolate_to_frames(frames, values, n)}))
-    except BaseException:
-        writer.abort()
-        raise
-    writer.close()
-
-
-def _episode_spans(rows: Iterator[Mapping[str, Any]]) -> Iterator[tuple[int, int, int, list, list]]:
-    running = 0
-    for row in rows:
-        n = int(row.get("num_frames_total") or 0)
-        if n <= 0:
-            continue
-        offset = (row.get("metadata") or {}).get("index_offset")
-        offset = running if offset is None else int(offset)
-        yield int(row["episode_index"]), offset, n, row.get("frame_indices") or [], row.get("values") or []
-        running = offset + n
 
 
 def read_rows(run_dir: str | Path) -> Iterator[dict[str, Any]]:

@@ -305,9 +305,10 @@ class _V2Writer(_Writer):
 
     def __init__(self, *args):
         super().__init__(*args)
-        (root := self.root / "meta").mkdir(parents=True, exist_ok=True)
-        self.episodes_file = open(root / "episodes.jsonl", "w")
-        self.stats_file = open(root / "episodes_stats.jsonl", "w")
+        meta = self.root / "meta"
+        meta.mkdir(parents=True, exist_ok=True)
+        self.episodes_file = open(meta / "episodes.jsonl", "w")
+        self.stats_file = open(meta / "episodes_stats.jsonl", "w")
 
     def add(self, episode: EpisodeData) -> None:
         frames, length = self._check(episode)
