@@ -236,3 +236,39 @@ def test_text_goal_scores_frames_against_the_task(tiny_clip):
 def test_text_goal_without_task_is_an_error_prediction(tiny_clip):
     prediction = EmbeddingValue(encoder=tiny_clip, goal="text").predict(_trajectory(_morph(4)))
     assert prediction.status == "error" and "no task text" in prediction.attempts[0].detail
+
+
+@pytest.fixture(scope="module")
+def tiny_open_clip(tmp_path_factory):
+    """A randomly initialised, tiny open_clip model saved as a local checkpoint."""
+    open_clip = pytest.importorskip("open_clip")
+    torch = pytest.importorskip("torch")
+    folder = tmp_path_factory.mktemp("tiny-open-clip")
+    config = folder / "gvl-tiny-clip.json"
+    config.write_text(json.dumps({
+        "embed_dim": 8,
+        "vision_cfg": {"image_size": 32, "layers": 1, "width": 16, "patch_size": 8, "head_width": 8},
+        "text_cfg": {"context_length": 16, "vocab_size": 49408, "width": 16, "heads": 2, "layers": 1},
+    }))
+    open_clip.add_model_config(config)
+    torch.manual_seed(0)
+    model, _, preprocess = open_clip.create_model_and_transforms("gvl-tiny-clip")
+    torch.save(model.state_dict(), folder / "weights.pt")
+    return f"open_clip:gvl-tiny-clip/{folder / 'weights.pt'}", model.eval(), preprocess
+
+
+def test_open_clip_encoder_loads_the_given_checkpoint(tiny_open_clip):
+    import torch
+
+    spec, model, preprocess = tiny_open_clip
+    encoder = load_encoder(spec)
+    assert encoder.supports_text and encoder.name == "open_clip:gvl-tiny-clip"
+    frames = list(_morph(3))
+    with torch.inference_mode():
+        expected = model.encode_image(torch.stack([preprocess(Image.fromarray(f)) for f in frames])).numpy()
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    np.testing.assert_allclose(encoder.embed_images(frames), expected, atol=1e-5)  # the saved weights, not fresh ones
+    texts = encoder.embed_texts(["close the laptop", "open the drawer"])
+    assert texts.shape == (2, 8) and not np.allclose(texts[0], texts[1])
+    prediction = EmbeddingValue(encoder=spec, num_frames=3, goal="text").predict(_trajectory(_morph(3), task="close the laptop"))
+    assert prediction.status == "ok" and "goal:text" in prediction.flags

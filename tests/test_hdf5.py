@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import io
 
-import h5py
 import numpy as np
 import pytest
 from PIL import Image
 
 from gvl.errors import InputError
 from gvl.sources.datasets import open_dataset
+
+h5py = pytest.importorskip("h5py")  # the `hdf5` extra
 
 
 def coded(episode: int, length: int) -> np.ndarray:

@@ -245,3 +245,21 @@ def test_threads_overlap_slow_requests(tmp_path):
     _, estimator = run(tmp_path, dataset, LinearEstimator(delay=0.2), concurrency=8)
     assert estimator.peak == 8
     assert time.monotonic() - started < 0.2 * 16 / 2  # sequential would take 3.2 s
+
+
+def test_retry_failed_redoes_only_error_rows_and_keeps_one_row_each(tmp_path):
+    run(tmp_path, ArrayDataset(broken=2), LinearEstimator(explode=4))
+    store = RunStore(tmp_path / "run", {"source": "memory"})
+    assert store.errors == {2, 4}
+    again = LinearEstimator()
+    try:
+        summary = score_dataset(ArrayDataset(), lambda share: again, store, retry_failed=True)
+    finally:
+        store.close()
+    assert sorted(again.calls) == [2, 4]
+    assert summary["statuses"] == {"ok": 6}
+    rows = pq.read_table(tmp_path / "run" / "episodes.parquet").to_pylist()
+    assert [r["episode_index"] for r in rows] == list(range(6))
+    assert [r["episode_index"] for r in read_rows(tmp_path / "run")] == list(range(6))
+    assert len((tmp_path / "run" / "episodes.jsonl").read_text().splitlines()) == 8  # the journal keeps history
+    fs.read_frame_signals(tmp_path / "run" / "frame_signals.parquet")

@@ -91,6 +91,17 @@ def test_a_failing_server_fails_episodes_not_the_batch(tmp_path, openai_server, 
     assert all(r["error"] for r in rows)
 
 
+def test_dry_run_sends_nothing_and_writes_nothing(tmp_path, openai_server, monkeypatch, capsys):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
+    frames_folder(tmp_path / "ep", 5, 0)
+    (tmp_path / "m.jsonl").write_text('{"path": "ep", "task": "t"}\n' * 4)
+    code = main(["score", str(tmp_path / "m.jsonl"), "--backend", "openai", "--model", "gpt-4o",
+                 "--base-url", openai_server.base_url, "--output", str(tmp_path / "run"), "--dry-run"])
+    assert code == 0
+    assert "4 trajectories" in capsys.readouterr().out
+    assert openai_server.count == 0 and not (tmp_path / "run").exists()
+
+
 # --------------------------------------------------------------------------- against the replay server
 
 

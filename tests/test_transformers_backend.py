@@ -87,3 +87,19 @@ def test_pickles_settings_not_weights(backend):
 def test_unknown_model_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="cannot load model"):
         TransformersBackend(str(tmp_path / "nothing-here"), local_files_only=True).complete(prompt(1))
+
+
+def test_dtype_and_attention_options_reach_the_model(tiny_model):
+    import torch
+
+    backend = TransformersBackend(str(tiny_model), device="cpu", dtype="bfloat16", attn_implementation="eager",
+                                  max_new_tokens=2, local_files_only=True)
+    _, model = backend.load()
+    assert model.dtype == torch.bfloat16
+    assert model.config._attn_implementation == "eager"
+    assert backend.complete(prompt(10, 20)).usage.output_tokens >= 1
+
+
+def test_bad_dtype_is_an_input_error():
+    with pytest.raises(InputError, match="dtype"):
+        TransformersBackend("Qwen/Qwen2.5-VL-7B-Instruct", dtype="float8")

@@ -139,8 +139,11 @@ def run_demo(out: Path = DEFAULT_OUT, *, config: GenerationConfig = DEMO_CONFIG,
         generated = False
     choice = choose_estimator(model, estimator, offline)
     say(f"estimator: {choice.estimator}{f' ({choice.model})' if choice.model else ''}: {choice.reason}")
-    run = out / f"run-{_slug(choice.estimator if not choice.model else f'{choice.estimator}-{choice.model}')}"
-    args = score_args(folder, run, choice, score_options or [])
+    args = score_args(folder, out, choice, score_options or [])
+    name = "-".join([choice.estimator, *([choice.model] if choice.model else []),
+                     *(camera.rsplit(".", 1)[-1] for camera in args.camera or ())])
+    run = out / f"run-{_slug(name)}"
+    args.output = run
     config_json = score_command.settings(args)
     goals = choice.estimator == "embedding"
     config_json["goal"] = "reference expert's last frame" if goals else None

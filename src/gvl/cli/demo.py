@@ -18,6 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--offline", action="store_true", help="use the offline baseline even if an API key is set")
     parser.add_argument("--dataset", type=Path, metavar="DIR",
                         help="score this `gvl sim generate` folder instead of generating the small demo set")
+    parser.add_argument("--camera", action="append", metavar="KEY",
+                        help="camera key to score, e.g. observation.images.corner (repeat to tile several; "
+                             "default: the dataset's first)")
     parser.add_argument("--tasks", help="comma-separated Meta-World tasks for the demo set")
     parser.add_argument("--episodes-per-kind", type=int, metavar="K", help="episodes of each kind per task (default 2)")
     parser.add_argument("--threshold", type=float, default=0.5, help="VOC above which an episode counts as a success")
@@ -40,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     config.validate()
     console = Console(stderr=True)
     score_options = ["--base-url", args.base_url] if args.base_url else []
+    for camera in args.camera or ():
+        score_options += ["--camera", camera]
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=console, transient=True) as progress:
         simulating = progress.add_task("simulating", total=len(plan_episodes(config)), visible=False)

@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--executor", choices=("local", "ray"), default="local", help="threads here, or a Ray cluster")
     run.add_argument("--ray-address", help="Ray cluster address (default: start a local Ray)")
     run.add_argument("--ray-workers", type=int, help="Ray actors (default: the cluster's CPUs)")
+    run.add_argument("--retry-failed", action="store_true",
+                     help="when resuming, also redo episodes that ended in an error (not refusals or bad answers)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--dry-run", action="store_true", help="estimate tokens and cost; send nothing")
     add_estimator_arguments(parser)
@@ -81,13 +83,15 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         return _dry_run(config, dataset)
     store = RunStore(args.output, config, identity=IDENTITY)
-    todo = len([i for i in dataset.indices if i not in store.finished])
+    done = store.finished - store.errors if args.retry_failed else store.finished
+    todo = len([i for i in dataset.indices if i not in done])
     progress = _Progress(len(dataset), len(dataset) - todo, disable=args.no_progress)
     try:
         with progress:
             summary = score_dataset(dataset, functools.partial(make_estimator, config), store,
                                     concurrency=args.concurrency, executor=args.executor,
-                                    ray_address=args.ray_address, ray_workers=args.ray_workers, on_row=progress.update)
+                                    ray_address=args.ray_address, ray_workers=args.ray_workers, on_row=progress.update,
+                                    retry_failed=args.retry_failed)
     finally:
         store.close()
     voc = summary["mean_voc"]
@@ -104,7 +108,7 @@ def _dry_run(config: dict[str, Any], dataset) -> int:
     except ImportError:
         print(f"{len(dataset)} episodes would be scored (no cost estimator available)")
         return 0
-    print(estimate(make_estimator(config, 1.0), list(dataset)))
+    print(estimate(make_estimator(config, 1.0), iter(dataset)))  # streamed, like the run itself
     return 0
 
 

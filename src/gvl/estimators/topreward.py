@@ -125,7 +125,8 @@ class TOPReward:
         if isinstance(backend, Client):
             self.client = backend
         else:
-            store = ResponseCache.default() if cache is True else (cache or None)
+            # not `cache or None`: an empty ResponseCache has len 0 and would count as "no cache"
+            store = ResponseCache.default() if cache is True else (cache if isinstance(cache, ResponseCache) else None)
             self.client = Client(backend, cache=store, retry=retry or RetryPolicy(), prices=prices or PriceTable.load())
         inner = self.client.backend
         self._scores_directly = callable(getattr(inner, "score_continuation", None))
@@ -175,15 +176,7 @@ class TOPReward:
     def _score(self, prompt: Prompt) -> tuple[float | None, tuple[Attempt, ...], Usage, float | None, str]:
         """(log P(True) or None, attempts, usage, cost, problem) for one prefix."""
         if self._scores_directly:
-            try:
-                scored = self.client.backend.score_continuation(prompt, ANSWER)
-            except BackendError as exc:
-                return None, (Attempt(1, exc.outcome, str(exc)[:200]),), Usage(), None, "error"
-            except Exception as exc:  # a local model's failure (out of memory, say) must not stop a batch
-                return None, (Attempt(1, "error", f"{type(exc).__name__}: {exc}"[:200]),), Usage(), None, "error"
-            cost = self.client.prices.cost(self.model, scored.usage) if self.client.prices is not None else None
-            return (float(sum(t.logprob for t in scored.logprobs)), (Attempt(1, "ok", usage=scored.usage),),
-                    scored.usage, cost, "")
+            return self._score_directly(prompt)
         exchange = self.client.complete(prompt)
         if exchange.completion is None:
             return None, exchange.attempts, exchange.usage, exchange.cost, "error"
@@ -194,6 +187,25 @@ class TOPReward:
         value = true_logprob(list(dict([*first.top, (first.token, first.logprob)]).items()))
         problem = "" if value is not None else "true_not_in_top_logprobs"
         return value, exchange.attempts, exchange.usage, exchange.cost, problem
+
+    def _score_directly(self, prompt: Prompt) -> tuple[float | None, tuple[Attempt, ...], Usage, float | None, str]:
+        """A local model's exact score, kept in the response cache like any answer (a rerun costs nothing)."""
+        cache, backend = self.client.cache, self.client.backend
+        key = cache.key({**backend.cache_key(), "score_continuation": ANSWER}, prompt) if cache is not None else None
+        scored = cache.get(key) if key is not None else None
+        if scored is not None:
+            return float(sum(t.logprob for t in scored.logprobs)), (Attempt(1, "ok", "cached", True),), Usage(), None, ""
+        try:
+            scored = backend.score_continuation(prompt, ANSWER)
+        except BackendError as exc:
+            return None, (Attempt(1, exc.outcome, str(exc)[:200]),), Usage(), None, "error"
+        except Exception as exc:  # a local model's failure (out of memory, say) must not stop a batch
+            return None, (Attempt(1, "error", f"{type(exc).__name__}: {exc}"[:200]),), Usage(), None, "error"
+        if key is not None:
+            cache.put(key, scored)
+        cost = self.client.prices.cost(self.model, scored.usage) if self.client.prices is not None else None
+        return (float(sum(t.logprob for t in scored.logprobs)), (Attempt(1, "ok", usage=scored.usage),),
+                scored.usage, cost, "")
 
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
         """Scores every prefix; `examples` are not used (TOPReward is zero-shot)."""

@@ -68,13 +68,15 @@ def score_dataset(
     ray_address: str | None = None,
     ray_workers: int | None = None,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    retry_failed: bool = False,
 ) -> dict[str, Any]:
     """Score the episodes of `dataset` not yet in `store`; journal each, then finalize.
 
-    Returns the run summary. `on_row` sees every new row (progress display).
+    `retry_failed` also redoes journaled episodes whose row is an error. Returns the run
+    summary. `on_row` sees every new row (progress display).
     """
     start = time.monotonic()
-    already = store.finished
+    already = store.finished - store.errors if retry_failed else store.finished
     todo = (i for i in dataset.indices if i not in already)
     rows: Iterator[dict[str, Any]]
     if executor == "ray":
@@ -88,7 +90,7 @@ def score_dataset(
         raise ValueError(f"unknown executor {executor!r}")
     new = 0
     for row in rows:
-        store.append(row)
+        store.append(row, replace=retry_failed)
         new += 1
         if on_row is not None:
             on_row(row)

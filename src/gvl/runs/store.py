@@ -210,6 +210,7 @@ class RunStore:
         _write_atomic(config_path, json.dumps(self.config, indent=2, sort_keys=True))
         self.journal = self.root / JOURNAL
         self._framed: set[int] = set()  # episodes with frames: the frame-signals selection, known without a pass
+        self._errors: set[int] = set()  # episodes whose latest row is an error: candidates for --retry-failed
         self._offsets = self._recover()
         self._file = open(self.journal, "ab")
 
@@ -229,9 +230,8 @@ class RunStore:
                     if not line.endswith(b"\n"):
                         raise ValueError("torn line")
                     row = json.loads(line)
-                    offsets[int(row["episode_index"])] = start
-                    if row.get("num_frames_total"):
-                        self._framed.add(int(row["episode_index"]))
+                    offsets[int(row["episode_index"])] = start  # a later line (a retry) supersedes
+                    self._note(row)
                 except (ValueError, KeyError):
                     break
                 good_end = f.tell()
@@ -240,25 +240,39 @@ class RunStore:
                 f.truncate(good_end)
         return offsets
 
+    def _note(self, row: Mapping[str, Any]) -> None:
+        episode = int(row["episode_index"])
+        (self._framed.add if row.get("num_frames_total") else self._framed.discard)(episode)
+        (self._errors.add if row.get("status") == "error" else self._errors.discard)(episode)
+
     @property
     def finished(self) -> frozenset[int]:
         with self._lock:
             return frozenset(self._offsets)
 
-    def append(self, row: Mapping[str, Any]) -> None:
-        """Journal one finished episode: on disk (fsynced) before this returns."""
+    @property
+    def errors(self) -> frozenset[int]:
+        """Journaled episodes whose row is an error (transport failure, unreadable file)."""
+        with self._lock:
+            return frozenset(self._errors)
+
+    def append(self, row: Mapping[str, Any], replace: bool = False) -> None:
+        """Journal one finished episode: on disk (fsynced) before this returns.
+
+        `replace=True` supersedes an error row of the same episode (a retry); the outputs
+        keep only the latest row, so an episode is never in them twice.
+        """
         line = (json.dumps(_plain(dict(row)), allow_nan=False, separators=(",", ":")) + "\n").encode()
         with self._lock:
             episode = int(row["episode_index"])
-            if episode in self._offsets:
+            if episode in self._offsets and not (replace and episode in self._errors):
                 raise ValueError(f"episode {episode} is already in {self.journal}")
             offset = self._file.tell()
             self._file.write(line)
             self._file.flush()
             os.fsync(self._file.fileno())
             self._offsets[episode] = offset
-            if row.get("num_frames_total"):
-                self._framed.add(episode)
+            self._note(row)
 
     def rows(self) -> Iterator[dict[str, Any]]:
         """Journaled rows in episode order, read one at a time."""
