@@ -264,3 +264,24 @@ def test_run_weights_never_cross_an_episode_boundary(episodes, tau):
         assert segment[-1] == 1.0  # each episode's last frame, not a jump into the next episode
         assert np.log(segment[:-1]) == pytest.approx(tau * np.diff(values), abs=1e-9)
         start += len(values)
+
+
+def test_detect_uses_success_probability_where_rows_have_one(tmp_path):
+    """SuccessVQA rows carry P(success) and no VOC: the threshold applies to P."""
+    from gvl.runs.store import RunStore, episode_row
+    from gvl.sources.array import ArrayFrames
+    from gvl.types import Prediction, Trajectory
+
+    store = RunStore(tmp_path / "run", {"source": "test", "estimator": "success-vqa", "model": "m"})
+    for index, (p, label) in enumerate([(0.9, True), (0.2, False), (0.6, False), (None, True)]):
+        trajectory = Trajectory(f"e{index}", ArrayFrames(np.zeros((4, 8, 8, 3), np.uint8)), task="t",
+                                metadata={"episode_index": index, "success": label})
+        status = "ok" if p is not None else "refused"
+        store.append(episode_row(trajectory, Prediction(f"e{index}", (0, 3), (math.nan, math.nan), status, None,
+                                                        "success-vqa", success_probability=p)))
+    store.finalize()
+    store.close()
+    result = detect(load_run(tmp_path / "run").rows, threshold=0.5)
+    assert [d.score for d in result.decisions] == [0.9, 0.2, 0.6, -1.0]
+    assert [d.predicted for d in result.decisions] == [True, False, True, False]
+    assert result.result.accuracy == pytest.approx(0.5)

@@ -19,7 +19,6 @@ from gvl.estimators.success_vqa import (
     SuccessVQA,
     SuccessVQACoT,
     parse_yes_no,
-    success_probability,
     yes_probability,
 )
 from gvl.sources import load_trajectory
@@ -95,8 +94,8 @@ def test_a_judgement_is_not_a_value_curve(openai_server, tmp_path):
     prediction = SuccessVQA(client_for(openai_server, tmp_path), num_frames=5).predict(trajectory())
     assert prediction.status == "ok" and prediction.voc is None
     assert len(prediction.values) == 5 and all(math.isnan(v) for v in prediction.values)
-    assert prediction.flags == ("answer:no", "success_probability=0", "confidence:none")
-    assert success_probability(prediction) == 0.0
+    assert prediction.flags == ("answer:no", "confidence:none")
+    assert prediction.success_probability == 0.0
     assert prediction.raw == "No, the bowl is still on the table."
     assert prediction.usage.output_tokens == 5
 
@@ -107,7 +106,7 @@ def test_logprobs_give_a_confidence(openai_server, tmp_path):
     estimator = SuccessVQA(client_for(openai_server, tmp_path, **CONFIDENCE_OPTIONS), num_frames=4)
     prediction = estimator.predict(trajectory())
     assert openai_server.requests[0].body["logprobs"] is True
-    assert success_probability(prediction) == pytest.approx(0.82 / 0.97, abs=1e-5)
+    assert prediction.success_probability == pytest.approx(0.82 / 0.97, abs=1e-5)
     assert "confidence:logprobs" in prediction.flags and "answer:yes" in prediction.flags
 
 
@@ -118,7 +117,7 @@ def test_cot_confidence_is_read_at_the_verdict_not_in_the_reasoning(openai_serve
     text = "".join(p["token"] for p in pieces)
     openai_server.enqueue(ok(text, logprobs=pieces))
     prediction = SuccessVQACoT(client_for(openai_server, tmp_path, **CONFIDENCE_OPTIONS), num_frames=4).predict(trajectory())
-    assert success_probability(prediction) == pytest.approx(2 / 3, abs=1e-5)
+    assert prediction.success_probability == pytest.approx(2 / 3, abs=1e-5)
 
 
 def test_a_refusal_is_reasked_then_classified(openai_server, tmp_path):
@@ -126,7 +125,7 @@ def test_a_refusal_is_reasked_then_classified(openai_server, tmp_path):
     prediction = SuccessVQA(client_for(openai_server, tmp_path), num_frames=4, answer_attempts=2).predict(trajectory())
     assert prediction.status == "refused" and not prediction.ok
     assert [a.outcome for a in prediction.attempts] == ["refused", "refused"]
-    assert success_probability(prediction) is None and openai_server.count == 2
+    assert prediction.success_probability is None and openai_server.count == 2
 
 
 def test_transport_failure_is_an_error(openai_server, tmp_path):

@@ -103,12 +103,9 @@ def test_logprobs_match_a_direct_forward_pass(local):
     assert prediction.usage.input_tokens > 0 and prediction.usage.output_tokens == 3  # one "True" per prefix
 
 
-def test_a_rerun_is_served_from_the_cache(local, tmp_path):
-    from gvl.cache import ResponseCache
-
-    cache = ResponseCache(tmp_path / "cache.sqlite")
-    first = TOPReward(local, num_frames=4, cache=cache).predict(trajectory())
-    again = TOPReward(local, num_frames=4, cache=cache).predict(trajectory())
+def test_a_rerun_is_served_from_the_cache(local):
+    first = TOPReward(local, num_frames=4).predict(trajectory())  # the default cache, in this test's folder
+    again = TOPReward(local, num_frames=4).predict(trajectory())
     assert again.raw == first.raw and again.values == first.values
     assert all(a.cached for a in again.attempts) and not any(a.cached for a in first.attempts)
     assert again.usage.total_tokens == 0

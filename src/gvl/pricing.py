@@ -17,6 +17,7 @@ from typing import Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from gvl.backends import FAMILIES
 from gvl.errors import InputError
 from gvl.types import Usage
 
@@ -50,7 +51,7 @@ def bare_model_name(model: str) -> str:
     """`openai:gpt-4o` and `models/gemini-2.5-flash` are priced as `gpt-4o`, `gemini-2.5-flash`."""
     name = model.strip().lower()
     family, sep, rest = name.partition(":")
-    if sep and family in {"openai", "gemini", "anthropic", "transformers"}:
+    if sep and family in FAMILIES:
         name = rest
     return name.removeprefix("models/")
 

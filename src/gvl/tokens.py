@@ -15,6 +15,8 @@ import math
 
 from PIL import Image
 
+from gvl.backends import OPENAI_PREFIXES
+from gvl.pricing import bare_model_name
 from gvl.types import ImagePart, Prompt, TextPart
 
 CHARS_PER_TOKEN = 4
@@ -31,14 +33,17 @@ QWEN_PATCH = 28  # Qwen2.5-VL: one token per 28x28 pixel block after 2x2 merge
 
 
 def model_family(model: str) -> str:
-    """The billing family of a model name: gemini, openai, anthropic or open (local/served)."""
-    name = model.lower().rsplit(":", 1)[-1] if ":" in model else model.lower()
-    name = name.removeprefix("models/")
+    """The billing family of a model name: gemini, openai, anthropic or open (local/served).
+
+    By the name alone, not the transport: Qwen served by vLLM through the OpenAI backend
+    still counts image tokens like Qwen.
+    """
+    name = bare_model_name(model)
     if name.startswith("gemini"):
         return "gemini"
     if name.startswith("claude"):
         return "anthropic"
-    if name.startswith(("gpt-", "chatgpt-", "o1", "o3", "o4")):
+    if name.startswith(OPENAI_PREFIXES):
         return "openai"
     return "open"
 

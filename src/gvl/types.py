@@ -172,6 +172,8 @@ class Prediction:
     filled in); `frame_indices` are the frames' indices in the original episode.
     With several shuffled queries per trajectory (an ensemble), `values` combine them,
     `uncertainty` is their per-frame spread and `voc_samples` the VOC of each query.
+    Estimators that judge success outright (SuccessVQA) give `success_probability`
+    instead of a value curve.
     """
 
     trajectory_id: str
@@ -189,6 +191,7 @@ class Prediction:
     raw: str | None = None
     uncertainty: tuple[float, ...] | None = None
     voc_samples: tuple[float | None, ...] = ()
+    success_probability: float | None = None
     flags: tuple[str, ...] = ()
     num_frames_total: int | None = None
 

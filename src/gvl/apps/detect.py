@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Mapping, Sequence
@@ -28,11 +29,23 @@ from gvl.apps.metrics import (
 )
 from gvl.apps.rundir import Row, episode_label, failed
 from gvl.errors import InputError
+from gvl.types import FAILED_STATUSES
 from gvl.sources.manifest import parse_success
 
 FailedPolicy = Literal["failure", "exclude"]
 FAILED_SCORE = -1.0  # the paper's convention: a failed prediction scores the lowest VOC
 
+
+
+def success_score(row: Row) -> float | None:
+    """What the threshold applies to: P(success) from estimators that judge success
+    outright (SuccessVQA), else the VOC; None for a failed prediction."""
+    if row.get("status") in FAILED_STATUSES:
+        return None
+    probability = row.get("success_probability")
+    if probability is not None and not math.isnan(float(probability)):
+        return float(probability)
+    return None if failed(row) else float(row["voc"])
 
 
 @dataclass(frozen=True)
@@ -84,12 +97,12 @@ def detect(
     """
     decisions, excluded = [], 0
     for row in rows:
-        is_failed = failed(row)
-        if is_failed and failed_policy == "exclude":
+        score = success_score(row)
+        if score is None and failed_policy == "exclude":
             excluded += 1
             continue
-        voc = None if is_failed else float(row["voc"])
-        score = FAILED_SCORE if voc is None else voc
+        voc = None if failed(row) else float(row["voc"])
+        score = FAILED_SCORE if score is None else score
         decisions.append(Decision(row.get("episode_index"), episode_label(row), voc, score,
                                   score > threshold, _label_for(row, labels)))
     known = [d for d in decisions if d.label is not None]

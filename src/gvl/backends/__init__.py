@@ -19,7 +19,7 @@ FAMILIES: dict[str, str] = {
     "transformers": "gvl.backends.transformers:TransformersBackend",
 }
 
-_OPENAI_PREFIXES = ("gpt-", "chatgpt-", "o1", "o3", "o4")
+OPENAI_PREFIXES = ("gpt-", "chatgpt-", "o1", "o3", "o4")
 
 
 def resolve(model: str, backend: str | None = None, base_url: str | None = None) -> tuple[str, str]:
@@ -43,7 +43,7 @@ def resolve(model: str, backend: str | None = None, base_url: str | None = None)
         return "gemini", model
     if lower.startswith("claude"):
         return "anthropic", model
-    if lower.startswith(_OPENAI_PREFIXES):
+    if lower.startswith(OPENAI_PREFIXES):
         return "openai", model
     if "/" in model or Path(model).exists():
         return ("openai" if base_url else "transformers"), model

@@ -7,9 +7,10 @@ per frame, so its `Prediction` carries:
 
 - `frame_indices`: the frames the model saw; `values`: NaN for each (the model gave no
   per-frame progress, and a constant or 0/1 curve would fake a VOC); `voc`: None;
-- the judgement in `flags`: `answer:yes` / `answer:no` and `success_probability=P`, with
+- the judgement in `success_probability` P and `flags` (`answer:yes` / `answer:no`, with
   `confidence:logprobs` when P is P(yes) normalised over yes/no from the answer token's
-  log-probabilities, or `confidence:none` when the backend gave none (P is then 1 or 0).
+  log-probabilities, or `confidence:none` when the backend gave none: P is then 1 or 0).
+  `gvl detect` decides success on P where a row has it, on VOC otherwise.
 
 `status` is `ok` for a yes/no, `refused` when the model declined, `unparseable` when no
 answer can be read, `error` for transport failures or bad input.
@@ -26,7 +27,7 @@ from gvl.client import Client, RetryPolicy
 from gvl.errors import InputError
 from gvl.estimators.base import as_client
 from gvl.method.images import encode_image
-from gvl.method.parse import _REFUSAL  # one definition of "the model declined" for every parser
+from gvl.method.parse import REFUSAL  # one definition of "the model declined" for every parser
 from gvl.method.sampling import sample_indices
 from gvl.types import Attempt, Backend, ImagePart, Part, Prediction, Prompt, TextPart, TokenLogprob, Trajectory, Usage
 
@@ -101,7 +102,7 @@ def parse_yes_no(text: str) -> YesNo:
     words = list(_WORD.finditer(text))
     if words and len({w.group(1).lower() for w in words}) == 1:
         return _read(words[-1])
-    return YesNo("refused" if _REFUSAL.search(text) else "unparseable")
+    return YesNo("refused" if REFUSAL.search(text) else "unparseable")
 
 
 def _read(match: re.Match[str]) -> YesNo:
@@ -239,7 +240,7 @@ class SuccessVQA:
                 flags.append("confidence:logprobs")
                 if not both:
                     flags.append("other_answer_not_in_top_logprobs")
-            flags[:0] = [f"answer:{'yes' if read.answer else 'no'}", f"success_probability={probability:.6g}"]
+            flags.insert(0, f"answer:{'yes' if read.answer else 'no'}")
         known = [c for c in costs if c is not None]
         return Prediction(
             frame_indices=tuple(indices),
@@ -250,6 +251,7 @@ class SuccessVQA:
             cost=sum(known) if known else None,
             raw=text,
             flags=tuple(flags),
+            success_probability=probability if read.answer is not None else None,
             **base,
         )
 
@@ -260,12 +262,3 @@ class SuccessVQACoT(SuccessVQA):
     name = "success-vqa-cot"
     reasoning = True
     answer_tokens = 300
-
-
-def success_probability(prediction: Prediction) -> float | None:
-    """P(success) a SuccessVQA prediction recorded in its flags; None when it has none."""
-    for flag in prediction.flags:
-        key, _, value = flag.partition("=")
-        if key == "success_probability":
-            return float(value)
-    return None

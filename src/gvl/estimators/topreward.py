@@ -31,6 +31,7 @@ import numpy as np
 
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
+from gvl.estimators.base import as_client
 from gvl.errors import BackendError, InputError
 from gvl.method.images import encode_image
 from gvl.method.sampling import sample_indices
@@ -122,12 +123,9 @@ class TOPReward:
             raise InputError(f"num_frames must be at least 2, got {num_frames}")
         if num_prefixes is not None and num_prefixes < 2:
             raise InputError(f"num_prefixes must be at least 2, got {num_prefixes}")
-        if isinstance(backend, Client):
-            self.client = backend
-        else:
-            # not `cache or None`: an empty ResponseCache has len 0 and would count as "no cache"
-            store = ResponseCache.default() if cache is True else (cache if isinstance(cache, ResponseCache) else None)
-            self.client = Client(backend, cache=store, retry=retry or RetryPolicy(), prices=prices or PriceTable.load())
+        self.client = as_client(backend, cache, retry)
+        if self.client is not backend:  # ours to price; a caller's own Client keeps its settings
+            self.client.prices = prices or PriceTable.load()
         inner = self.client.backend
         self._scores_directly = callable(getattr(inner, "score_continuation", None))
         if not self._scores_directly and not getattr(inner, "logprobs", False):

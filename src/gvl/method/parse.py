@@ -75,7 +75,7 @@ _LEADING_VALUE = re.compile(r"\A[\s*_:]*" + _NUMBER + r"[ \t]*(%)?[ \t*_]*(?=\n|
 _CUES = (_PERCENT_KEY, _PROGRESS_KEY, _BARE_PERCENT, _LEADING_VALUE)
 _CUE_PERCENT, _CUE_PROGRESS = 0, 1
 _DESCRIPTION = re.compile(r"(?:frame\s*)?description\s*[*_]*\s*[:=\-\u2013\u2014]\s*[*_]*", re.IGNORECASE)
-_REFUSAL = re.compile(
+REFUSAL = re.compile(
     r"\b(?:sorry|apologi[sz]e|can[\u2019']?t|cannot|can not|unable|not able to|as an ai|"
     r"won[\u2019']?t be able|will not|i must decline|not possible)\b",
     re.IGNORECASE,
@@ -322,7 +322,7 @@ def parse_answer(text: str, labels: Sequence[int]) -> ParsedAnswer:
     missing = [label for label in expected if label not in by_label]
 
     if not answers:
-        status: AnswerStatus = "refused" if _REFUSAL.search(text) else "unparseable"
+        status: AnswerStatus = "refused" if REFUSAL.search(text) else "unparseable"
     elif missing or duplicated:
         status = "partial"
     else:

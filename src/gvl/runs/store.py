@@ -44,7 +44,8 @@ _ATTEMPT = pa.struct([("number", pa.int64()), ("outcome", pa.string()), ("detail
                       ("cached", pa.bool_()), ("seconds", pa.float64())])
 EPISODE_SCHEMA = pa.schema([
     ("episode_index", pa.int64()), ("episode_id", pa.string()), ("dataset", pa.string()), ("source", pa.string()),
-    ("task", pa.string()), ("status", pa.string()), ("voc", pa.float64()), ("coverage", pa.float64()),
+    ("task", pa.string()), ("status", pa.string()), ("voc", pa.float64()), ("success_probability", pa.float64()),
+    ("coverage", pa.float64()),
     ("num_attempts", pa.int64()), ("attempts", pa.list_(_ATTEMPT)), ("input_tokens", pa.int64()),
     ("output_tokens", pa.int64()), ("cost", pa.float64()), ("model", pa.string()), ("estimator", pa.string()),
     ("frame_indices", pa.list_(pa.int64())), ("values", pa.list_(pa.float64())),
@@ -95,6 +96,7 @@ def episode_row(trajectory: Trajectory, prediction: Prediction, seconds: float |
     row.update({
         "status": prediction.status,
         "voc": _finite(prediction.voc),
+        "success_probability": prediction.success_probability,
         "coverage": prediction.coverage,
         "num_attempts": len(prediction.attempts),
         "attempts": [{"number": a.number, "outcome": a.outcome, "detail": a.detail, "cached": a.cached,
@@ -129,7 +131,7 @@ def error_row(trajectory: Trajectory, message: str, estimator: str, model: str |
         num_frames = len(trajectory)
     except Exception:  # the very failure being recorded may be an unreadable source
         pass
-    row.update({"status": "error", "voc": None, "coverage": 0.0, "num_attempts": 0, "attempts": [],
+    row.update({"status": "error", "voc": None, "success_probability": None, "coverage": 0.0, "num_attempts": 0, "attempts": [],
                 "input_tokens": 0, "output_tokens": 0, "cost": None, "model": model, "estimator": estimator,
                 "frame_indices": [], "values": [], "uncertainty": None, "descriptions": [],
                 "num_frames_total": num_frames, "error": message[:500],
