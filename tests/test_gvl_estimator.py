@@ -184,3 +184,18 @@ def test_cli_predict_writes_json_and_fails_with_one_line(openai_server, tmp_path
                  "--base-url", openai_server.base_url, "--answer-attempts", "1"])
     assert code == 1
     assert capsys.readouterr().err.strip().count("\n") == 0
+
+
+def test_an_empty_answer_from_a_safety_filter_is_a_refusal(openai_server, tmp_path):
+    openai_server.handler = lambda r: ok(None, finish_reason="content_filter")
+    prediction = GVL(client_for(openai_server, tmp_path), answer_attempts=1).predict(trajectory())
+    assert prediction.status == "refused"
+    openai_server.handler = lambda r: ok(None)
+    assert GVL(client_for(openai_server, tmp_path / "b"), answer_attempts=1).predict(trajectory()).status == "unparseable"
+
+
+def test_costs_come_from_the_price_table(openai_server, tmp_path):
+    openai_server.handler = truthful
+    backend = OpenAIBackend("gpt-4o", base_url=openai_server.base_url, api_key="sk-x")
+    prediction = GVL(backend, cache=ResponseCache(tmp_path / "c.sqlite")).predict(trajectory())
+    assert prediction.cost is not None and prediction.cost > 0

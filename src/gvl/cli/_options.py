@@ -38,32 +38,55 @@ def add_estimator_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--answer-attempts", type=int, default=3,
                        help="asks per query when an answer misses frames, refuses or cannot be read")
     group.add_argument("--no-cache", action="store_true", help="neither read nor write the response cache")
+    group.add_argument("--prices", help="a JSON price table overriding the packaged one (also $GVL_PRICES)")
+    add_local_model_arguments(group)
+
+
+def add_local_model_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("--device", help="local transformers models: cpu, cuda, cuda:1, auto")
+    group.add_argument("--dtype", help="local transformers models: bfloat16, float16, float32, auto")
+    group.add_argument("--attn-implementation", help="local transformers models: sdpa, flash_attention_2, eager")
 
 
 def build_backend(args: argparse.Namespace) -> Any:
-    from gvl.backends import make_backend
+    from gvl.backends import make_backend, resolve
 
     if not args.model:
         raise InputError(f"--model is needed for the {args.estimator!r} estimator")
     options = {
         "base_url": args.base_url, "temperature": args.temperature,
         "max_tokens": args.max_tokens, "timeout": args.timeout,
+        "device": args.device, "dtype": args.dtype, "attn_implementation": args.attn_implementation,
     }
-    return make_backend(args.model, args.backend, **{k: v for k, v in options.items() if v is not None})
+    options = {k: v for k, v in options.items() if v is not None}
+    if args.estimator == "topreward":  # it reads token log-probabilities, which APIs return only when asked
+        from gvl.estimators.topreward import backend_options
+
+        options.update(backend_options(resolve(args.model, args.backend, args.base_url)[0]))
+    return make_backend(args.model, args.backend, **options)
 
 
-def build_estimator(args: argparse.Namespace, client: Any = None) -> Estimator:
-    """The estimator the arguments name; `client` (a ready `gvl.client.Client`) overrides the backend."""
+def build_client(args: argparse.Namespace, limiter: Any = None) -> Any:
+    """The backend the arguments name, behind retries, the response cache, prices and `limiter`."""
+    from gvl.cache import ResponseCache
+    from gvl.client import Client, RetryPolicy
+    from gvl.pricing import PriceTable
+
+    return Client(build_backend(args), cache=None if args.no_cache else ResponseCache.default(),
+                  retry=RetryPolicy(), limiter=limiter, prices=PriceTable.load(args.prices))
+
+
+def build_estimator(args: argparse.Namespace, limiter: Any = None) -> Estimator:
+    """The estimator the arguments name; VLM requests share `limiter` (a `gvl.ratelimit.RateLimiter`)."""
     from gvl.estimators import make_estimator
 
     if args.estimator in _OFFLINE:
         return make_estimator(args.estimator, num_frames=args.num_frames)
-    backend = client if client is not None else build_backend(args)
+    client = build_client(args, limiter)
     if args.estimator in _GVL_FAMILY:
         return make_estimator(
             "no-shuffle" if args.no_shuffle else args.estimator,
-            backend=backend, num_frames=args.num_frames, seed=args.seed, template=args.template,
-            image_size=args.image_size, answer_attempts=args.answer_attempts,
-            permutations=args.permutations, cache=not args.no_cache,
+            backend=client, num_frames=args.num_frames, seed=args.seed, template=args.template,
+            image_size=args.image_size, answer_attempts=args.answer_attempts, permutations=args.permutations,
         )
-    return make_estimator(args.estimator, backend=backend, num_frames=args.num_frames, cache=not args.no_cache)
+    return make_estimator(args.estimator, backend=client, num_frames=args.num_frames)

@@ -52,24 +52,12 @@ def make_estimator(config: dict[str, Any], share: float):
 
     Module-level and fed plain settings so a Ray worker can build its own.
     """
-    args = argparse.Namespace(**config)
-    if args.estimator == "embedding":
-        return build_estimator(args)
-    from gvl.cache import ResponseCache
-    from gvl.client import Client, RetryPolicy
-    from gvl.cli._options import build_backend
-    from gvl.pricing import PriceTable
     from gvl.ratelimit import RateLimiter
-    from gvl.tokens import estimate_input_tokens
 
-    backend = build_backend(args)
+    args = argparse.Namespace(**config)
     # Always a limiter, even unlimited: it is what turns one thread's 429 into everyone's slow-down.
     limiter = RateLimiter(args.rpm * share if args.rpm else None, args.tpm * share if args.tpm else None)
-    client = Client(
-        backend, cache=None if args.no_cache else ResponseCache.default(), retry=RetryPolicy(), limiter=limiter,
-        prices=PriceTable.load(), estimate_tokens=lambda prompt: estimate_input_tokens(prompt, backend.model),
-    )
-    return build_estimator(args, client=client)
+    return build_estimator(args, limiter=limiter)
 
 
 def run(args: argparse.Namespace) -> int:

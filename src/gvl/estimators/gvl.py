@@ -191,14 +191,17 @@ class GVL:
                 best = best or _Answer("error", (math.nan,) * n, (None,) * n, (), None, reason, False)
                 break
             parsed = parse_answer(exchange.completion.text, expected)
-            numbered[-1] = replace(numbered[-1], outcome=parsed.status)
+            status = parsed.status
+            if status == "unparseable" and exchange.completion.finish_reason == "content_filter":
+                status = "refused"  # a provider's safety filter answered with nothing: that is a refusal
+            numbered[-1] = replace(numbered[-1], outcome=status)
             attempts.extend(numbered)
             values, descriptions = to_time_order(parsed, order)
-            candidate = _Answer(parsed.status, tuple(values), tuple(descriptions), (), None,
+            candidate = _Answer(status, tuple(values), tuple(descriptions), (), None,
                                 exchange.completion.text, bool(parsed.clipped))
             if best is None or candidate.rank > best.rank:
                 best = candidate
-            if parsed.status == "ok":
+            if status == "ok":
                 break
         assert best is not None
         return replace(best, attempts=tuple(attempts), cost=_add_costs(costs))

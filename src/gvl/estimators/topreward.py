@@ -124,8 +124,8 @@ class TOPReward:
         if num_prefixes is not None and num_prefixes < 2:
             raise InputError(f"num_prefixes must be at least 2, got {num_prefixes}")
         self.client = as_client(backend, cache, retry)
-        if self.client is not backend:  # ours to price; a caller's own Client keeps its settings
-            self.client.prices = prices or PriceTable.load()
+        if self.client is not backend and prices is not None:  # a caller's own Client keeps its settings
+            self.client.prices = prices
         inner = self.client.backend
         self._scores_directly = callable(getattr(inner, "score_continuation", None))
         if not self._scores_directly and not getattr(inner, "logprobs", False):
