@@ -22,6 +22,7 @@ import json
 import math
 import os
 import threading
+import time
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
@@ -38,6 +39,7 @@ JOURNAL = "episodes.jsonl"
 EPISODES = "episodes.parquet"
 FRAME_SIGNALS = "frame_signals.parquet"
 SUMMARY = "summary.json"
+SYNC_SECONDS = 1.0  # longest a journaled row waits for fsync (a machine crash, not a kill, can lose it)
 SIGNAL = "gvl_progress"
 
 _ATTEMPT = pa.struct([("number", pa.int64()), ("outcome", pa.string()), ("detail", pa.string()),
@@ -215,6 +217,7 @@ class RunStore:
         self._errors: set[int] = set()  # episodes whose latest row is an error: candidates for --retry-failed
         self._offsets = self._recover()
         self._file = open(self.journal, "ab")
+        self._synced = time.monotonic()
 
     def _recover(self) -> dict[int, int]:
         """Byte offset of each journaled episode's line; cuts a torn last line."""
@@ -259,8 +262,12 @@ class RunStore:
             return frozenset(self._errors)
 
     def append(self, row: Mapping[str, Any], replace: bool = False) -> None:
-        """Journal one finished episode: on disk (fsynced) before this returns.
+        """Journal one finished episode: written to the file before this returns.
 
+        A written line survives the process being killed (even `kill -9`): it is in the
+        kernel's page cache. Against the machine itself going down, lines are fsynced at
+        most `SYNC_SECONDS` apart and when the store closes — an fsync per row costs
+        ~15 ms here and would stall the scoring loop that calls this.
         `replace=True` supersedes an error row of the same episode (a retry); the outputs
         keep only the latest row, so an episode is never in them twice.
         """
@@ -272,7 +279,9 @@ class RunStore:
             offset = self._file.tell()
             self._file.write(line)
             self._file.flush()
-            os.fsync(self._file.fileno())
+            if time.monotonic() - self._synced >= SYNC_SECONDS:
+                os.fsync(self._file.fileno())
+                self._synced = time.monotonic()
             self._offsets[episode] = offset
             self._note(row)
 
@@ -287,7 +296,10 @@ class RunStore:
 
     def close(self) -> None:
         with self._lock:
-            self._file.close()
+            if not self._file.closed:
+                self._file.flush()
+                os.fsync(self._file.fileno())
+                self._file.close()
 
     def finalize(self, extra_summary: Mapping[str, Any] | None = None, provenance: Mapping[str, Any] | None = None) -> dict:
         """Write episodes.parquet, frame_signals.parquet and summary.json in one pass over the journal."""
