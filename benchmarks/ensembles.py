@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,28 +28,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
 sys.path.insert(0, str(ROOT))
 
 from tests.gvl_site import load_recorded, recorded_files  # noqa: E402
-
-
-def start_replay(noise: float) -> tuple[subprocess.Popen, int]:
-    """The replay server on a free port; the port is read from its first line of output."""
-    process = subprocess.Popen(
-        [sys.executable, str(SHARED / "tools" / "replay_vlm.py"), "--data", str(SHARED / "data" / "gvl_site"),
-         "--port", "0", "--noise", str(noise)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    line = process.stdout.readline()
-    match = re.search(r"127\.0\.0\.1:(\d+)", line)
-    if not match:
-        process.kill()
-        raise SystemExit(f"replay server did not start: {line!r}")
-    return process, int(match.group(1))
-
-
-def task_of(name: str) -> str:
-    return name.replace("aloha_overhead_cam_", "").split("_example")[0].replace("-", " ").replace("_", " ")
+from tests.replay import DATA, SHARED, TOOL, start_replay  # noqa: E402
 
 
 def main() -> None:
@@ -61,7 +41,7 @@ def main() -> None:
     parser.add_argument("--permutations", type=int, nargs="+", default=[1, 3, 5])
     parser.add_argument("--workers", type=int, default=4, help="trajectories scored at once")
     args = parser.parse_args()
-    if not (SHARED / "tools" / "replay_vlm.py").exists():
+    if not TOOL.exists():
         raise SystemExit(f"{SHARED} is absent: this benchmark needs the replay server and the recorded data")
 
     os.environ["GVL_CACHE_DIR"] = tempfile.mkdtemp(prefix="gvl-ensembles-")  # never the user's cache
@@ -69,12 +49,12 @@ def main() -> None:
     from gvl.estimators.gvl import GVL
     from gvl.sources import load_trajectory
 
-    recordings = [load_recorded(p) for p in recorded_files(SHARED / "data" / "gvl_site")]
-    trajectories = [load_trajectory(np.stack(r.frames), task=task_of(r.name), id=r.name) for r in recordings]
-    process, port = start_replay(args.noise)
+    recordings = [load_recorded(p) for p in recorded_files(DATA)]
+    trajectories = [load_trajectory(np.stack(r.frames), task=r.task, id=r.name) for r in recordings]
+    server = start_replay("--noise", str(args.noise))
     started = time.perf_counter()
     try:
-        backend = OpenAIBackend("replay-gemini", base_url=f"http://127.0.0.1:{port}/v1", api_key="unused")
+        backend = OpenAIBackend("replay-gemini", base_url=server.base_url, api_key="unused")
 
         def score(job: tuple[int, int, int]) -> tuple[int, int, int, float | None]:
             t, m, seed = job
@@ -85,8 +65,7 @@ def main() -> None:
         with ThreadPoolExecutor(args.workers) as pool:
             results = list(pool.map(score, jobs))
     finally:
-        process.kill()
-        process.wait()
+        server.stop()
     elapsed = time.perf_counter() - started
 
     vocs = {(t, m): [] for t in range(len(trajectories)) for m in args.permutations}

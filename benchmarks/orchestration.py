@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
-import subprocess
 import sys
 import tempfile
 import time
@@ -24,26 +22,15 @@ import numpy as np
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
 sys.path.insert(0, str(ROOT))
 
 from tests.gvl_site import load_recorded, recorded_files  # noqa: E402
-
-
-def start_replay(latency: float) -> tuple[subprocess.Popen, str]:
-    process = subprocess.Popen(
-        [sys.executable, str(SHARED / "tools" / "replay_vlm.py"), "--data", str(SHARED / "data" / "gvl_site"),
-         "--port", "0", "--latency", str(latency)], stdout=subprocess.PIPE, text=True)
-    match = re.search(r"127\.0\.0\.1:(\d+)", process.stdout.readline())
-    if not match:
-        process.kill()
-        sys.exit("replay server did not start")
-    return process, f"http://127.0.0.1:{match[1]}/v1"
+from tests.replay import DATA, SHARED, TOOL, start_replay  # noqa: E402
 
 
 def write_manifest(folder: Path, episodes: int, frames_per_episode: int) -> Path:
     """Small frame folders, one per recorded trajectory, and a manifest cycling through them."""
-    recordings = [load_recorded(p) for p in recorded_files(SHARED / "data" / "gvl_site")]
+    recordings = [load_recorded(p) for p in recorded_files(DATA)]
     for rec in recordings:
         target = folder / rec.name
         target.mkdir(parents=True)
@@ -64,12 +51,13 @@ def main() -> None:
                         help="frames per trajectory: few and small, the replay server's CPU per image is not measured")
     parser.add_argument("--image-size", type=int, default=48)
     args = parser.parse_args()
-    if not (SHARED / "tools" / "replay_vlm.py").exists():
+    if not TOOL.exists():
         sys.exit(f"needs {SHARED} (the replay server and its recordings)")
 
     from gvl.cli import main as gvl
 
-    server, base_url = start_replay(args.latency)
+    server = start_replay("--latency", str(args.latency))
+    base_url = server.base_url
     try:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
@@ -84,7 +72,7 @@ def main() -> None:
             assert code == 0
             loop = json.loads((tmp / "run" / "summary.json").read_text())["wall_seconds"]
     finally:
-        server.kill()
+        server.stop()
     ideal = args.episodes * args.latency / args.concurrency
     print(f"orchestration: {args.episodes} episodes, latency {args.latency} s, concurrency {args.concurrency}: "
           f"wall {wall:.2f} s (scoring loop {loop:.2f} s, the rest opening the dataset and writing the outputs), "

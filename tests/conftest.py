@@ -5,17 +5,12 @@ are skipped on a fresh clone without it.
 """
 from __future__ import annotations
 
-import json
-import re
-import subprocess
-import sys
-import urllib.request
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+from tests.replay import SHARED, ReplayServer
+from tests.replay import start_replay as start_replay_server
 
 
 def shared_path(*parts: str) -> Path:
@@ -26,40 +21,11 @@ def shared_path(*parts: str) -> Path:
     return path
 
 
-@dataclass
-class ReplayServer:
-    """A running `replay_vlm.py`; `base_url` ends in /v1 (OpenAI style), `root` has none."""
-
-    process: subprocess.Popen
-    port: int
-
-    @property
-    def root(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    @property
-    def base_url(self) -> str:
-        return f"{self.root}/v1"
-
-    def stats(self) -> dict:
-        with urllib.request.urlopen(f"{self.root}/stats", timeout=10) as response:
-            return json.load(response)
-
-
 def start_replay(*args: str) -> ReplayServer:
-    """Start the replay server on a free port with extra command-line `args`."""
-    tool = shared_path("tools", "replay_vlm.py")
-    data = shared_path("data", "gvl_site")
-    process = subprocess.Popen(
-        [sys.executable, str(tool), "--data", str(data), "--port", "0", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    line = process.stdout.readline()
-    match = re.search(r"127\.0\.0\.1:(\d+)", line)
-    if not match:
-        process.kill()
-        raise RuntimeError(f"replay server did not start: {line!r}")
-    return ReplayServer(process, int(match.group(1)))
+    """Start the replay server on a free port with extra command-line `args` (skips without ../shared)."""
+    shared_path("tools", "replay_vlm.py")
+    shared_path("data", "gvl_site")
+    return start_replay_server(*args)
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +33,7 @@ def replay():
     """A fault-free replay server shared by one test module."""
     server = start_replay()
     yield server
-    server.process.kill()
-    server.process.wait()
+    server.stop()
 
 
 @pytest.fixture
@@ -83,8 +48,7 @@ def replay_factory():
 
     yield start
     for server in servers:
-        server.process.kill()
-        server.process.wait()
+        server.stop()
 
 
 @pytest.fixture(autouse=True)

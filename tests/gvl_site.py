@@ -20,6 +20,12 @@ class Recorded:
     descriptions: list[str]
 
     @property
+    def task(self) -> str:
+        """A task text from the file name (the recordings keep no instruction): `close laptop`, ..."""
+        name = self.name.replace("aloha_overhead_cam_", "").split("_example")[0]
+        return name.replace("-", " ").replace("_", " ")
+
+    @property
     def voc(self) -> float:
         return float(spearmanr(self.values, np.arange(len(self.values))).statistic)
 

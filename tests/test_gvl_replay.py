@@ -37,15 +37,11 @@ def exported(recordings, tmp_path_factory):
     return {r.name: r.export(root / r.name) for r in recordings}
 
 
-def task_of(name: str) -> str:
-    return name.replace("aloha_overhead_cam_", "").split("_example")[0].replace("-", " ").replace("_", " ")
-
-
 def test_predict_reproduces_recorded_voc(recordings, exported, replay, tmp_path):
     for rec in recordings:
         out = tmp_path / f"{rec.name}.json"
         code = main([
-            "predict", str(exported[rec.name]), "--task", task_of(rec.name), "--backend", "openai",
+            "predict", str(exported[rec.name]), "--task", rec.task, "--backend", "openai",
             "--model", "replay-gemini", "--base-url", replay.base_url, "--num-frames", str(len(rec.frames)),
             "--output", str(out),
         ])
@@ -90,7 +86,7 @@ def test_faults_are_survived_and_values_stay_with_their_frames(recordings, expor
     gvl = _estimator(server.base_url, tmp_path)
     outcomes: dict[str, int] = {}
     for rec in recordings:
-        prediction = gvl.predict(load_trajectory(exported[rec.name], task=task_of(rec.name)))
+        prediction = gvl.predict(load_trajectory(exported[rec.name], task=rec.task))
         assert prediction.status in ("ok", "partial", "refused", "unparseable")
         assert [a.number for a in prediction.attempts] == list(range(1, len(prediction.attempts) + 1))
         for attempt in prediction.attempts:
@@ -110,11 +106,11 @@ def test_faults_are_survived_and_values_stay_with_their_frames(recordings, expor
 
 def test_second_identical_run_makes_no_request(recordings, exported, replay_factory, tmp_path):
     server = replay_factory()
-    first = [_estimator(server.base_url, tmp_path).predict(load_trajectory(exported[r.name], task=task_of(r.name)))
+    first = [_estimator(server.base_url, tmp_path).predict(load_trajectory(exported[r.name], task=r.task))
              for r in recordings]
     asked = server.stats()["requests"]
     assert asked == len(recordings)
-    second = [_estimator(server.base_url, tmp_path).predict(load_trajectory(exported[r.name], task=task_of(r.name)))
+    second = [_estimator(server.base_url, tmp_path).predict(load_trajectory(exported[r.name], task=r.task))
               for r in recordings]
     assert server.stats()["requests"] == asked
     assert all(a.cached for p in second for a in p.attempts)
