@@ -46,6 +46,8 @@ def add_local_model_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--device", help="local transformers models: cpu, cuda, cuda:1, auto")
     group.add_argument("--dtype", help="local transformers models: bfloat16, float16, float32, auto")
     group.add_argument("--attn-implementation", help="local transformers models: sdpa, flash_attention_2, eager")
+    group.add_argument("--batch-size", type=int, help="local transformers models: prompts generated together "
+                       "(concurrent episodes are gathered into batches)")
 
 
 def build_backend(args: argparse.Namespace) -> Any:
@@ -57,13 +59,19 @@ def build_backend(args: argparse.Namespace) -> Any:
         "base_url": args.base_url, "temperature": args.temperature,
         "max_tokens": args.max_tokens, "timeout": args.timeout,
         "device": args.device, "dtype": args.dtype, "attn_implementation": args.attn_implementation,
+        "batch_size": args.batch_size,
     }
     options = {k: v for k, v in options.items() if v is not None}
     if args.estimator == "topreward":  # it reads token log-probabilities, which APIs return only when asked
         from gvl.estimators.topreward import backend_options
 
         options.update(backend_options(resolve(args.model, args.backend, args.base_url)[0]))
-    return make_backend(args.model, args.backend, **options)
+    backend = make_backend(args.model, args.backend, **options)
+    if (args.batch_size or 1) > 1 and callable(getattr(backend, "complete_batch", None)):
+        from gvl.backends.batching import BatchedBackend
+
+        return BatchedBackend(backend, args.batch_size)
+    return backend
 
 
 def build_client(args: argparse.Namespace, limiter: Any = None) -> Any:
