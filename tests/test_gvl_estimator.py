@@ -199,3 +199,18 @@ def test_costs_come_from_the_price_table(openai_server, tmp_path):
     backend = OpenAIBackend("gpt-4o", base_url=openai_server.base_url, api_key="sk-x")
     prediction = GVL(backend, cache=ResponseCache(tmp_path / "c.sqlite")).predict(trajectory())
     assert prediction.cost is not None and prediction.cost > 0
+
+
+def test_several_cameras_in_sequence_share_one_frame_label(openai_server, tmp_path):
+    from gvl.sources.array import ArrayFrames
+    from gvl.sources.cameras import MultiCameraFrames
+
+    openai_server.handler = truthful
+    cameras = MultiCameraFrames([ArrayFrames(episode()), ArrayFrames(episode()[:, :, ::-1].copy())],
+                                ["top", "wrist"], layout="sequence")
+    prediction = GVL(client_for(openai_server, tmp_path), num_frames=10).predict(Trajectory("two", cameras, task="t"))
+    parts = openai_server.requests[0].user_parts
+    kinds = "".join("T" if p["type"] == "text" else "I" for p in parts)
+    assert len(openai_server.requests[0].images) == 2 * (1 + 10)  # anchor and every frame: both views
+    assert kinds.endswith("TII" * 10)  # "Frame i:" text, then the two views together
+    assert prediction.status == "ok"

@@ -16,7 +16,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 from gvl.sim.generate import MANIFEST, GenerationConfig
 
@@ -80,10 +80,6 @@ class DemoResult:
     summary: dict
 
 
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-")
-
-
 def ensure_dataset(folder: Path, config: GenerationConfig, say: Callable[[str], None],
                    on_episode: Callable | None = None) -> bool:
     """Generate the set into `folder` unless it already holds one; True when generated now."""
@@ -102,24 +98,38 @@ def ensure_dataset(folder: Path, config: GenerationConfig, say: Callable[[str], 
     return True
 
 
-def score_args(dataset: Path, run: Path, choice: Choice, extra: list[str]) -> argparse.Namespace:
+def score_args(dataset: Path, run: Path, choice: Choice, cameras: Sequence[str], base_url: str | None
+               ) -> argparse.Namespace:
     """The `gvl score` settings for this run, parsed by that command's own parser."""
     from gvl.cli import score as score_command
 
     parser = argparse.ArgumentParser(prog="gvl score")
     score_command.add_arguments(parser)
-    argv = [str(dataset), "--output", str(run), "--estimator", choice.estimator, *extra]
+    argv = [str(dataset), "--output", str(run), "--estimator", choice.estimator]
+    argv += [item for camera in cameras for item in ("--camera", camera)]
     if choice.model:
         argv += ["--model", choice.model]
+    if base_url:
+        argv += ["--base-url", base_url]
     return parser.parse_args(argv)
+
+
+def run_name(choice: Choice, cameras: Sequence[str]) -> str:
+    """`run-<estimator>[-<model>][-<view>...]`: one run directory per way of scoring the set."""
+    parts = [choice.estimator, *([choice.model] if choice.model else []), *(c.rsplit(".", 1)[-1] for c in cameras)]
+    return "run-" + re.sub(r"[^A-Za-z0-9._-]+", "-", "-".join(parts)).strip("-")
 
 
 def run_demo(out: Path = DEFAULT_OUT, *, config: GenerationConfig = DEMO_CONFIG, model: str | None = None,
              estimator: str | None = None, offline: bool = False, threshold: float = 0.5,
-             dataset: Path | None = None, score_options: list[str] | None = None,
+             dataset: Path | None = None, cameras: Sequence[str] = (), base_url: str | None = None,
              say: Callable[[str], None] = print, on_episode: Callable | None = None,
              on_row: Callable | None = None) -> DemoResult:
-    """Generate (or reuse), score, detect, report; returns where everything went."""
+    """Generate (or reuse), score, detect, report; returns where everything went.
+
+    `dataset` scores an existing `gvl sim generate` folder instead; `cameras` are its
+    camera keys to score (default: the first); `base_url` points a VLM at a local server.
+    """
     from gvl.apps.detect import detect
     from gvl.apps.report import write_report
     from gvl.apps.rundir import load_run
@@ -139,11 +149,8 @@ def run_demo(out: Path = DEFAULT_OUT, *, config: GenerationConfig = DEMO_CONFIG,
         generated = False
     choice = choose_estimator(model, estimator, offline)
     say(f"estimator: {choice.estimator}{f' ({choice.model})' if choice.model else ''}: {choice.reason}")
-    args = score_args(folder, out, choice, score_options or [])
-    name = "-".join([choice.estimator, *([choice.model] if choice.model else []),
-                     *(camera.rsplit(".", 1)[-1] for camera in args.camera or ())])
-    run = out / f"run-{_slug(name)}"
-    args.output = run
+    run = out / run_name(choice, cameras)
+    args = score_args(folder, run, choice, cameras, base_url)
     config_json = score_command.settings(args)
     goals = choice.estimator == "embedding"
     config_json["goal"] = "reference expert's last frame" if goals else None

@@ -42,9 +42,6 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, episodes_per_kind=args.episodes_per_kind)
     config.validate()
     console = Console(stderr=True)
-    score_options = ["--base-url", args.base_url] if args.base_url else []
-    for camera in args.camera or ():
-        score_options += ["--camera", camera]
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=console, transient=True) as progress:
         simulating = progress.add_task("simulating", total=len(plan_episodes(config)), visible=False)
@@ -58,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
         result = run_demo(args.out, config=config, model=args.model, estimator=args.estimator,
                           offline=args.offline, threshold=args.threshold, dataset=args.dataset,
-                          score_options=score_options, say=progress.console.print,
+                          cameras=args.camera or (), base_url=args.base_url, say=progress.console.print,
                           on_episode=on_episode, on_row=on_row)
     out = Console()
     for line in explain(result):

@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", help="episode selection: 0:100, 3,7,9 or 0:10,50:60 (default: all)")
     parser.add_argument("--camera", action="append", metavar="KEY",
                         help="camera key (repeat for several, tiled into one image per time step)")
-    parser.add_argument("--camera-layout", choices=("row", "grid"), default="row", help="how several cameras are tiled")
+    parser.add_argument("--camera-layout", choices=("row", "grid", "sequence"), default="row",
+                        help="several cameras: tiled in a row or grid, or (GVL) shown one after another per frame")
     parser.add_argument("--task", help="task text for episodes whose source has none")
     run = parser.add_argument_group("throughput")
     run.add_argument("--concurrency", type=int, default=32, help="episodes in flight at once (default 32)")

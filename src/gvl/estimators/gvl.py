@@ -25,7 +25,7 @@ from gvl.estimators.base import as_client
 from gvl.errors import InputError
 from gvl.method.images import encode_image
 from gvl.method.parse import parse_answer, to_time_order
-from gvl.method.prompt import ShownFrames, build_prompt, default_progress, labels, permutation
+from gvl.method.prompt import Frame, ShownFrames, build_prompt, default_progress, labels, permutation
 from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
 from gvl.types import Attempt, Backend, Prediction, Prompt, Trajectory, Usage
@@ -41,7 +41,7 @@ class _Query:
 
     trajectory: Trajectory
     frame_indices: tuple[int, ...]
-    images: tuple[bytes, ...]
+    images: tuple[Frame, ...]
     goal: bytes | None
     examples: tuple[ShownFrames, ...]
 
@@ -139,11 +139,17 @@ class GVL:
         if len(trajectory) < 1:
             raise InputError(f"trajectory {trajectory.id!r} has no frames")
         indices = tuple(sample_indices(len(trajectory), self.num_frames))
-        images = self._encode(trajectory.frames.read(indices))
+        frames = trajectory.frames
+        images: tuple[Frame, ...]
+        if getattr(frames, "layout", None) == "sequence":  # several cameras, each view its own image
+            images = tuple(self._encode(views) for views in frames.views(indices))
+        else:
+            images = self._encode(frames.read(indices))
         if trajectory.goal is not None:
             goal = self._encode([trajectory.goal])[0]
         elif not trajectory.task:
-            goal = images[-1]  # the paper's image-goal setting: the last frame names the goal
+            last = images[-1]  # the paper's image-goal setting: the last frame names the goal
+            goal = last if isinstance(last, bytes) else last[0]
         else:
             goal = None
         shown = tuple(self._example(ex, k) for k, ex in enumerate((*self.examples, *examples)))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal, Sequence, Union
 
 import numpy as np
 
@@ -48,6 +48,11 @@ GOAL_INTRO = "\n\nGoal image, showing the scene when the task is complete: "
 GOAL_AS_TASK = "the task shown in the goal image"
 
 
+# One time step as shown: an image, or several camera views shown one after another
+# under the same frame label (multi-camera episodes, `--camera-layout sequence`).
+Frame = Union[bytes, tuple[bytes, ...]]
+
+
 @dataclass(frozen=True)
 class ShownFrames:
     """One trajectory's frames as they appear in a prompt.
@@ -57,7 +62,7 @@ class ShownFrames:
     examples; `task` lets an example come from another task or embodiment.
     """
 
-    images: tuple[bytes, ...]
+    images: tuple[Frame, ...]
     order: tuple[int, ...]
     progress: tuple[float, ...] | None = None
     task: str | None = None
@@ -121,11 +126,11 @@ class _Parts:
     def add_text(self, text: str) -> None:
         self.text += text
 
-    def add_image(self, data: bytes) -> None:
+    def add_image(self, data: Frame) -> None:
         if self.text:
             self.parts.append(TextPart(self.text))
             self.text = ""
-        self.parts.append(ImagePart(data))
+        self.parts.extend(ImagePart(view) for view in ((data,) if isinstance(data, bytes) else data))
 
     def done(self) -> tuple[Part, ...]:
         if self.text:
@@ -167,7 +172,7 @@ def _add_example(parts: _Parts, number: int, example: ShownFrames, query_task: s
 
 def build_prompt(
     task: str | None,
-    anchor: bytes,
+    anchor: Frame,
     query: ShownFrames,
     examples: Sequence[ShownFrames] = (),
     goal: bytes | None = None,

@@ -16,7 +16,9 @@ from PIL import Image
 from gvl.errors import InputError
 from gvl.types import FrameSource
 
-Layout = Literal["row", "grid"]
+# "sequence" keeps the views apart: GVL shows them one after another under one frame
+# label; estimators that need one image per step get them tiled in a row.
+Layout = Literal["row", "grid", "sequence"]
 
 
 def tile(views: Sequence[np.ndarray], layout: Layout = "row") -> np.ndarray:
@@ -26,7 +28,7 @@ def tile(views: Sequence[np.ndarray], layout: Layout = "row") -> np.ndarray:
     scaled = [v if v.shape[0] == height else
               np.asarray(Image.fromarray(v).resize((max(1, round(v.shape[1] * height / v.shape[0])), height)))
               for v in views]
-    columns = len(scaled) if layout == "row" else math.ceil(math.sqrt(len(scaled)))
+    columns = math.ceil(math.sqrt(len(scaled))) if layout == "grid" else len(scaled)
     rows = [scaled[i:i + columns] for i in range(0, len(scaled), columns)]
     width = max(sum(v.shape[1] for v in row) for row in rows)
     canvas = np.zeros((height * len(rows), width, 3), dtype=np.uint8)
