@@ -77,6 +77,8 @@ def test_the_plan_has_every_kind_for_every_task():
     (GenerationConfig(kinds=("expert", "lazy")), "unknown episode kind"),
     (GenerationConfig(tasks=("push",)), "wrong-task kind needs at least two tasks"),
     (GenerationConfig(frame_stride=3), "must divide 80"),
+    (GenerationConfig(frame_stride=0), "must divide 80"),
+    (GenerationConfig(cameras=("corner", "ceiling")), "unknown camera"),
 ])
 def test_bad_configurations_are_named(config, message):
     with pytest.raises(InputError, match=message):
@@ -174,3 +176,25 @@ def test_corner_camera_images_are_upright():
         after = scene.renderer.render(scene.env.data)
     for camera in ("corner", "corner3"):
         assert _gripper_row(after[camera]) < _gripper_row(before[camera]) - 3, camera
+
+
+def test_one_failed_episode_does_not_stop_the_set(tmp_path, monkeypatch):
+    pytest.importorskip("metaworld")
+    import gvl.sim.generate as generate
+
+    real = generate.rollout
+
+    def unstable(scene, kind, seed, **options):
+        if kind == "random":
+            raise RuntimeError("simulation went unstable")
+        return real(scene, kind, seed, **options)
+
+    monkeypatch.setattr(generate, "rollout", unstable)
+    config = GenerationConfig(tasks=("plate-slide",), kinds=("expert", "random"), episodes_per_kind=1,
+                              cameras=("corner",), size=32, horizon=20, frame_stride=10)
+    result = generate.generate_dataset(tmp_path / "set", config)
+    assert [r["kind"] for r in result.records] == ["expert"]
+    assert result.errors[0]["kind"] == "random" and "unstable" in result.errors[0]["error"]
+    summary = json.loads((tmp_path / "set" / "generation.json").read_text())
+    assert summary["episodes"] == 1 and len(summary["errors"]) == 1
+    assert generate.read_manifest(tmp_path / "set")[0]["episode_index"] == 0

@@ -14,6 +14,7 @@ def _names(text: str) -> tuple[str, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from gvl.sim.generate import GenerationConfig
     from gvl.sim.policies import KINDS
+    from gvl.sim.render import METAWORLD_CAMERAS
     from gvl.sim.tasks import TASKS
 
     defaults = GenerationConfig()
@@ -29,8 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     gen.add_argument("--episodes-per-kind", type=int, default=defaults.episodes_per_kind, metavar="K",
                      help="episodes of each kind per task")
     gen.add_argument("--views", type=_names, default=defaults.cameras,
-                     help="comma-separated Meta-World cameras: corner, corner2, corner3, corner4, topview, "
-                          f"behindGripper, gripperPOV (default: {','.join(defaults.cameras)})")
+                     help=f"comma-separated Meta-World cameras: {', '.join(METAWORLD_CAMERAS)} "
+                          f"(default: {','.join(defaults.cameras)})")
     gen.add_argument("--size", type=int, default=defaults.size, help="image side in pixels")
     gen.add_argument("--seed", type=int, default=defaults.seed, help="same seed, same episodes")
     gen.add_argument("--horizon", type=int, default=defaults.horizon, help="maximum control steps per episode (80/s)")

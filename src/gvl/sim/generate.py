@@ -21,7 +21,7 @@ import numpy as np
 from gvl.errors import InputError
 from gvl.sim import require_sim
 from gvl.sim.policies import KINDS
-from gvl.sim.render import DEFAULT_CAMERAS, DEFAULT_SIZE
+from gvl.sim.render import DEFAULT_CAMERAS, DEFAULT_SIZE, METAWORLD_CAMERAS
 from gvl.sim.rollout import CONTROL_HZ, Scene, SimEpisode, rollout
 from gvl.sim.tasks import DEFAULT_TASKS, get_tasks
 
@@ -53,7 +53,10 @@ class GenerationConfig:
             raise InputError(f"unknown episode kind(s) {', '.join(unknown)}; known: {', '.join(KINDS)}")
         if "wrong-task" in self.kinds and len(set(self.tasks)) < 2:
             raise InputError("the wrong-task kind needs at least two tasks")
-        if CONTROL_HZ % self.frame_stride:
+        unknown = [c for c in self.cameras if c not in METAWORLD_CAMERAS]
+        if unknown:
+            raise InputError(f"unknown camera(s) {', '.join(unknown)}; Meta-World has {', '.join(METAWORLD_CAMERAS)}")
+        if self.frame_stride < 1 or CONTROL_HZ % self.frame_stride:
             raise InputError(f"frame stride must divide {CONTROL_HZ} (integer frames/s), got {self.frame_stride}")
         if self.episodes_per_kind < 1 or self.size < 16 or not 1 <= self.horizon <= 500 or not self.cameras:
             raise InputError("need episodes per kind >= 1, size >= 16, 1 <= horizon <= 500 and a camera")

@@ -14,6 +14,8 @@ import numpy as np
 # Meta-World's "corner" cameras are defined rolled by 180 degrees, so their raw images
 # show the table at the top; these are turned the right way up.
 UPSIDE_DOWN_CAMERAS = frozenset({"corner", "corner2", "corner3", "corner4"})
+# The cameras every Meta-World v3 scene defines (assets/objects/assets/xyz_base.xml).
+METAWORLD_CAMERAS: tuple[str, ...] = ("corner", "corner2", "corner3", "corner4", "topview", "behindGripper", "gripperPOV")
 DEFAULT_CAMERAS: tuple[str, ...] = ("corner", "topview", "behindGripper")
 DEFAULT_SIZE = 224
 

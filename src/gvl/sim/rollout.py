@@ -95,7 +95,7 @@ def static_runs_trimmed(frames: Sequence[np.ndarray]) -> slice:
     """The slice of time steps left after dropping repeated pictures at both ends.
 
     `frames` holds, per time step, all cameras' images stacked; a run of (nearly)
-    identical steps at the start or end keeps only its first step, since identical frames
+    identical steps at the start or end is cut to a single step, since identical frames
     have no true order for a value function to recover.
     """
     def same(a: np.ndarray, b: np.ndarray) -> bool:
