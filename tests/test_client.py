@@ -77,6 +77,15 @@ def test_rate_limit_waits_exactly_what_the_server_asks(openai_server, header, va
     assert openai_server.count == 2
 
 
+def test_a_huge_retry_after_is_capped_for_the_limiter_too(openai_server):
+    """A daily-quota Retry-After must not pause every thread for a day while the client waits 5 s."""
+    openai_server.enqueue(error(429, headers={"Retry-After": "86400"}), ok("fine"))
+    sleeps: list[float] = []
+    limiter = Recorder()
+    exchange = make_client(openai_server, sleeps, limiter=limiter, retry=RetryPolicy(max_retry_after=5.0)).complete(PROMPT)
+    assert exchange.ok and sleeps == [5.0] and limiter.backoffs == [5.0]
+
+
 def test_server_errors_back_off_exponentially_with_jitter(openai_server):
     openai_server.enqueue(error(500), error(502), drop(), ok("fine"))
     sleeps: list[float] = []

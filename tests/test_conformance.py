@@ -65,28 +65,25 @@ def _openai_server() -> OpenAIServer:
     return OpenAIServer(handler=lambda request: oai.ok(progress_answer(openai_parts(request.body))))
 
 
+def _family(name: str, model: str, server: Callable[[], OpenAIServer], backend_class: type,
+            ok: Callable[..., Reply], error: Callable[..., Reply], blocked: Callable[[], Reply]) -> Family:
+    """One family's entry: every family is called and scripted through the same signatures."""
+    return Family(
+        name, model, server,
+        lambda url, **o: backend_class(model, base_url=url, api_key=KEY, **o),
+        lambda text, usage=(10, 5): ok(text, usage=usage),
+        lambda status, headers=None, message="scripted failure": error(status, message, headers=headers),
+        blocked,
+    )
+
+
 FAMILIES_UNDER_TEST = {
-    "openai": Family(
-        "openai", "gpt-4o", _openai_server,
-        lambda url, **o: OpenAIBackend("gpt-4o", base_url=url, api_key=KEY, **o),
-        lambda text, usage=(10, 5): oai.ok(text, usage=usage),
-        lambda status, headers=None: oai.error(status, headers=headers),
-        lambda: oai.ok("", finish_reason="content_filter"),
-    ),
-    "gemini": Family(
-        "gemini", "gemini-2.5-flash", GeminiServer,
-        lambda url, **o: GeminiBackend("gemini-2.5-flash", base_url=url, api_key=KEY, **o),
-        lambda text, usage=(10, 5): gemini_ok(text, usage=usage),
-        lambda status, headers=None: gemini_error(status, headers=headers),
-        lambda: gemini_ok("", finish_reason="SAFETY"),
-    ),
-    "anthropic": Family(
-        "anthropic", "claude-sonnet-4-5", AnthropicServer,
-        lambda url, **o: AnthropicBackend("claude-sonnet-4-5", base_url=url, api_key=KEY, **o),
-        lambda text, usage=(10, 5): anthropic_ok(text, usage=usage),
-        lambda status, headers=None: anthropic_error(status, headers=headers),
-        lambda: anthropic_ok("", stop_reason="refusal"),
-    ),
+    "openai": _family("openai", "gpt-4o", _openai_server, OpenAIBackend, oai.ok, oai.error,
+                      lambda: oai.ok("", finish_reason="content_filter")),
+    "gemini": _family("gemini", "gemini-2.5-flash", GeminiServer, GeminiBackend, gemini_ok, gemini_error,
+                      lambda: gemini_ok("", finish_reason="SAFETY")),
+    "anthropic": _family("anthropic", "claude-sonnet-4-5", AnthropicServer, AnthropicBackend, anthropic_ok,
+                         anthropic_error, lambda: anthropic_ok("", stop_reason="refusal")),
 }
 
 
@@ -198,6 +195,14 @@ def test_each_transport_failure_maps_to_the_same_error_class(wire, fault):
         assert caught.value.retry_after == 3.0
     assert server.count == 1  # no SDK retry behind the client's back
     assert KEY not in str(caught.value)
+
+
+def test_a_key_the_server_echoes_is_scrubbed_from_the_error(wire):
+    family, server = wire
+    server.enqueue(family.error(401, message=f"invalid API key {KEY}"))
+    with pytest.raises(PermanentError) as caught:
+        backend_for(family, server).complete(labelled_prompt())
+    assert KEY not in str(caught.value) and "[redacted]" in str(caught.value)
 
 
 def test_connection_refused_is_a_connection_failure(wire):

@@ -96,6 +96,13 @@ def test_key_from_environment_and_never_in_cache_key_or_repr(gemini_server, monk
     assert KEY not in repr(b.cache_key()) and KEY not in repr(b)
 
 
+def test_malformed_retry_info_is_no_wait_rather_than_a_crash(gemini_server):
+    gemini_server.enqueue(gemini_error(429, retry_delay="1.2.3s"))
+    with pytest.raises(RateLimitError) as caught:
+        backend(gemini_server).complete(prompt())
+    assert caught.value.retry_after is None
+
+
 def test_missing_key_is_an_input_error(monkeypatch):
     monkeypatch.delenv("GEMINI_API_KEY", raising=False)
     monkeypatch.delenv("GOOGLE_API_KEY", raising=False)

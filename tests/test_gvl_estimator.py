@@ -6,14 +6,13 @@ Only an estimator that shuffles, labels and un-shuffles correctly gets VOC 1 bac
 """
 from __future__ import annotations
 
-import io
+import base64
 import json
 import math
 import re
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from gvl.backends.openai import OpenAIBackend
 from gvl.cache import ResponseCache
@@ -23,20 +22,18 @@ from gvl.estimators.gvl import GVL, NoShuffleGVL
 from gvl.sources import load_trajectory
 from gvl.types import Trajectory
 
+from tests.frames import frame_time, grey_episode
 from tests.openai_server import Reply, error, ok, openai_server  # noqa: F401
 
 T = 40  # frames in the test episode
 
 
 def episode(n: int = T) -> np.ndarray:
-    """Frames whose grey level names their index (robust to JPEG)."""
-    levels = np.linspace(10, 245, n).astype(np.uint8)
-    return np.repeat(levels[:, None, None, None], 48 * 64 * 3, axis=1).reshape(n, 48, 64, 3)
+    return grey_episode(n, 48, 64)
 
 
 def time_of(image: bytes, n: int = T) -> int:
-    level = float(np.asarray(Image.open(io.BytesIO(image)).convert("L")).mean())
-    return int(round((level - 10) / (235 / (n - 1))))
+    return frame_time(image, n)
 
 
 def query_frames(request) -> list[tuple[int, bytes]]:
@@ -54,7 +51,6 @@ def query_frames(request) -> list[tuple[int, bytes]]:
 
 
 def _bytes(url: str) -> bytes:
-    import base64
     return base64.b64decode(url.split(",", 1)[1])
 
 

@@ -99,3 +99,15 @@ def test_hdf5_without_images_is_an_input_error(tmp_path):
         f.create_dataset("observations/qpos", data=np.zeros((3, 2)))
     with pytest.raises(InputError, match="no camera images"):
         open_dataset(path)
+
+
+def test_text_success_attributes_are_labels_not_truthy_strings(tmp_path):
+    folder = write_aloha(tmp_path / "aloha", [3, 3, 3])
+    for name, value in (("episode_0.hdf5", "False"), ("episode_5.hdf5", b"yes"), ("episode_10.hdf5", "maybe")):
+        with h5py.File(folder / name, "a") as f:
+            f.attrs["success"] = value
+    dataset = open_dataset(folder)
+    assert dataset.episode(0).metadata["success"] is False
+    assert dataset.episode(1).metadata["success"] is True
+    with pytest.raises(InputError, match="episode_10.hdf5 attribute success"):
+        dataset.episode(2)

@@ -46,6 +46,9 @@ def test_manifest_errors_name_the_row(tmp_path):
     (tmp_path / "label.csv").write_text("path,task,success\na,t,maybe\n")
     with pytest.raises(InputError, match="line 2"):
         open_dataset(tmp_path / "label.csv")
+    (tmp_path / "fps.csv").write_text("path,task,fps\na,t,fast\n")
+    with pytest.raises(InputError, match="line 2: fps 'fast'"):
+        open_dataset(tmp_path / "fps.csv")
     (tmp_path / "nopath.jsonl").write_text('{"task": "t"}\n')
     with pytest.raises(InputError, match="no `path`"):
         open_dataset(tmp_path / "nopath.jsonl")

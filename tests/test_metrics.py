@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import mannwhitneyu
 
@@ -177,6 +177,7 @@ def test_classification_is_consistent(data, threshold):
 
 
 @given(scores_and_labels)
+@example(([-1.0] * 16 + [0.9999999999999999, 1.0], [False] * 17 + [True]))  # adjacent floats: no midpoint
 @settings(max_examples=60, deadline=None)
 def test_best_threshold_is_optimal_over_every_observed_cut(data):
     scores, labels = data

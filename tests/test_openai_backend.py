@@ -12,7 +12,8 @@ import time
 import pytest
 from PIL import Image
 
-from gvl.backends.openai import OpenAIBackend, retry_after_seconds
+from gvl.backends._common import retry_after_seconds
+from gvl.backends.openai import OpenAIBackend
 from gvl.errors import (
     ConnectionFailure,
     InputError,
@@ -211,6 +212,7 @@ def test_retry_after_as_http_date():
     later = email.utils.formatdate(time.time() + 30, usegmt=True)
     assert 25 <= retry_after_seconds({"retry-after": later}) <= 31
     assert retry_after_seconds({"retry-after": "soon"}) is None
+    assert retry_after_seconds({"retry-after": "inf"}) is None and retry_after_seconds({"retry-after-ms": "nan"}) is None
     assert retry_after_seconds({}) is None
 
 
@@ -245,7 +247,7 @@ def test_cache_key_names_settings_but_no_credentials():
     assert key["model"] == "m" and key["temperature"] == 0.5 and key["max_tokens"] == 4096
     assert key["base_url"] == "https://example.org/v1"
     assert KEY not in repr(key) and "pw" not in repr(key) and "abc" not in repr(key)
-    assert KEY not in repr(backend)
+    assert KEY not in repr(backend) and "pw" not in repr(backend) and "abc" not in repr(backend)
 
 
 def test_backend_survives_pickling_for_worker_processes(openai_server):

@@ -179,6 +179,35 @@ def test_store_cuts_a_torn_line_and_refuses_other_settings(tmp_path):
         RunStore(tmp_path / "r", {"source": "b"}, identity=("source",))
 
 
+def test_non_finite_numbers_are_journaled_as_null(tmp_path):
+    from gvl.runs.store import episode_row
+
+    trajectory = Trajectory("t", ArrayFrames(np.zeros((2, 4, 4, 3), np.uint8)), metadata={"episode_index": 0})
+    prediction = Prediction("t", (0, 1), (0.0, math.nan), "ok", math.inf, "e", cost=math.nan,
+                            success_probability=math.nan)
+    row = episode_row(trajectory, prediction)
+    assert (row["voc"], row["cost"], row["success_probability"], row["values"]) == (None, None, None, [0.0, None])
+    store = RunStore(tmp_path / "r", {})
+    store.append(row)  # strict JSON: a NaN left in would raise here and stop the batch
+    store.close()
+    assert list(read_rows(tmp_path / "r"))[0]["success_probability"] is None
+
+
+def test_a_damaged_journal_line_is_named_not_cut(tmp_path):
+    store = RunStore(tmp_path / "r", {"source": "a"})
+    for index in range(3):
+        store.append({"episode_index": index, "status": "ok"})
+    store.close()
+    journal = tmp_path / "r" / "episodes.jsonl"
+    lines = journal.read_bytes().splitlines(keepends=True)
+    damaged = lines[0] + b"{not json\n" + lines[2]
+    journal.write_bytes(damaged)
+    for open_it in (lambda: RunStore(tmp_path / "r", {"source": "a"}), lambda: list(read_rows(tmp_path / "r"))):
+        with pytest.raises(InputError, match="episodes.jsonl line 2"):
+            open_it()
+    assert journal.read_bytes() == damaged  # nothing after the damage was dropped
+
+
 def test_score_writes_every_output_and_records_failures(tmp_path):
     summary, estimator = run(tmp_path, ArrayDataset(broken=2), LinearEstimator(explode=4), concurrency=3)
     rows = pq.read_table(tmp_path / "run" / "episodes.parquet").to_pylist()

@@ -5,12 +5,10 @@ from its grey level, and against the replay server answering with recorded Gemin
 """
 from __future__ import annotations
 
-import io
 import math
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from gvl.backends.openai import OpenAIBackend
 from gvl.cache import ResponseCache
@@ -20,6 +18,7 @@ from gvl.estimators.single_frame import SingleFrame
 from gvl.sources import load_trajectory
 from gvl.types import Trajectory
 from tests.conftest import shared_path
+from tests.frames import frame_time, grey_episode
 from tests.gvl_site import load_recorded, recorded_files
 from tests.openai_server import error, ok, openai_server  # noqa: F401
 
@@ -27,14 +26,11 @@ T = 20  # frames in the test episode
 
 
 def episode(n: int = T) -> np.ndarray:
-    """Frames whose grey level names their index (robust to JPEG)."""
-    levels = np.linspace(10, 245, n).astype(np.uint8)
-    return np.repeat(levels[:, None, None, None], 32 * 40 * 3, axis=1).reshape(n, 32, 40, 3)
+    return grey_episode(n)
 
 
 def time_of(image: bytes, n: int = T) -> int:
-    level = float(np.asarray(Image.open(io.BytesIO(image)).convert("L")).mean())
-    return int(round((level - 10) / (235 / (n - 1))))
+    return frame_time(image, n)
 
 
 def truthful(request):

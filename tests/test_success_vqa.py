@@ -1,14 +1,12 @@
 """SuccessVQA and SuccessVQA-CoT: the whole video in order, one yes/no, its confidence."""
 from __future__ import annotations
 
-import io
 import math
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from PIL import Image
 
 from gvl.backends.openai import OpenAIBackend
 from gvl.cache import ResponseCache
@@ -23,19 +21,18 @@ from gvl.estimators.success_vqa import (
 )
 from gvl.sources import load_trajectory
 from gvl.types import TokenLogprob
+from tests.frames import frame_time, grey_episode
 from tests.openai_server import error, ok, openai_server  # noqa: F401
 
 T = 24
 
 
 def episode(n: int = T) -> np.ndarray:
-    levels = np.linspace(10, 245, n).astype(np.uint8)
-    return np.repeat(levels[:, None, None, None], 32 * 40 * 3, axis=1).reshape(n, 32, 40, 3)
+    return grey_episode(n)
 
 
 def time_of(image: bytes, n: int = T) -> int:
-    level = float(np.asarray(Image.open(io.BytesIO(image)).convert("L")).mean())
-    return int(round((level - 10) / (235 / (n - 1))))
+    return frame_time(image, n)
 
 
 def client_for(server, tmp_path, **backend_options) -> Client:

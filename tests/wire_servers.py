@@ -296,32 +296,35 @@ def anthropic_error(status: int, message: str = "scripted failure", headers: dic
 
 
 class _CheckedServer(OpenAIServer):
-    """An OpenAIServer whose requests are checked against another API's shape first."""
+    """An OpenAIServer whose requests are checked against another API's shape first.
+
+    A subclass names its API's request check (`problems`), success reply (`ok`) and
+    error reply (`error`); a request the check rejects gets the API's own 400.
+    """
 
     protocol = ""
+    problems_in: Callable[[ReceivedRequest], list[str]]
+    ok: Callable[..., Reply]
+    error: Callable[..., Reply]
 
     def __init__(self, handler: Callable[[ReceivedRequest], Reply] | None = None):
         super().__init__(handler or self.echo)
         self.problems: list[str] = []
 
-    def check(self, request: ReceivedRequest) -> list[str]:
-        raise NotImplementedError
-
-    def bad_request(self, problems: list[str]) -> Reply:
-        raise NotImplementedError
-
-    def ok(self, text: str, **options: Any) -> Reply:
-        raise NotImplementedError
+    @property
+    def base_url(self) -> str:
+        """No /v1: the SDK adds its own versioned route."""
+        return self.root
 
     def echo(self, request: ReceivedRequest) -> Reply:
         return self.ok(progress_answer(parts(self.protocol, request)))
 
     def _receive(self, request: ReceivedRequest) -> Reply:
         reply = super()._receive(request)
-        problems = self.check(request)
+        problems = self.problems_in(request)
         if problems:
             self.problems.extend(problems)
-            return self.bad_request(problems)
+            return self.error(400, "; ".join(problems))
         return reply
 
 
@@ -329,38 +332,18 @@ class GeminiServer(_CheckedServer):
     """`base_url` goes into `http_options={"base_url": ...}` (the SDK adds /VERSION/models/...)."""
 
     protocol = "gemini"
-
-    @property
-    def base_url(self) -> str:
-        return self.root
-
-    def check(self, request: ReceivedRequest) -> list[str]:
-        return gemini_problems(request)
-
-    def bad_request(self, problems: list[str]) -> Reply:
-        return gemini_error(400, "; ".join(problems))
-
-    def ok(self, text: str, **options: Any) -> Reply:
-        return gemini_ok(text, **options)
+    problems_in = staticmethod(gemini_problems)
+    ok = staticmethod(gemini_ok)
+    error = staticmethod(gemini_error)
 
 
 class AnthropicServer(_CheckedServer):
     """`base_url` goes into `anthropic.Anthropic(base_url=...)` (the SDK adds /v1/messages)."""
 
     protocol = "anthropic"
-
-    @property
-    def base_url(self) -> str:
-        return self.root
-
-    def check(self, request: ReceivedRequest) -> list[str]:
-        return anthropic_problems(request)
-
-    def bad_request(self, problems: list[str]) -> Reply:
-        return anthropic_error(400, "; ".join(problems))
-
-    def ok(self, text: str, **options: Any) -> Reply:
-        return anthropic_ok(text, **options)
+    problems_in = staticmethod(anthropic_problems)
+    ok = staticmethod(anthropic_ok)
+    error = staticmethod(anthropic_error)
 
 
 @pytest.fixture

@@ -143,10 +143,11 @@ class Client:
             timeouts += isinstance(error, RequestTimeout)
             if not isinstance(error, TransientError) or timeouts >= self.retry.timeout_attempts:
                 break
+            retry_after = None if error.retry_after is None else min(error.retry_after, self.retry.max_retry_after)
             if isinstance(error, RateLimitError) and self.limiter is not None:
-                self.limiter.backoff(error.retry_after)
+                self.limiter.backoff(retry_after)  # capped as our own wait is, or one huge value stalls the run
             if number < self.retry.max_attempts:
-                wait = self.retry.delay(number, error.retry_after, self._random.random())
+                wait = self.retry.delay(number, retry_after, self._random.random())
                 log.info("%s: attempt %d failed (%s); retrying in %.1f s", self.backend.model, number, error.outcome, wait)
                 self._sleep(wait)
         log.warning("%s: gave up after %d attempt(s): %s", self.backend.model, len(attempts), _detail(error))

@@ -3,8 +3,8 @@
 Every function draws on its own `matplotlib.figure.Figure` (the object API, never
 pyplot's global state), so plotting is safe from threads and leaks no figures across a
 report of thousands of episodes. Each returns the PNG bytes, and also writes the picture
-to `path` when one is given (format from its suffix: .png, .pdf, .svg), so a CLI can save a file and the HTML report can inline the
-same picture without a temporary file.
+to `path` when one is given (format from its suffix: .png, .pdf, .svg), so a CLI can
+save a file and the HTML report can inline the same picture without a temporary file.
 """
 from __future__ import annotations
 
@@ -216,9 +216,7 @@ def plot_voc_histogram(
     ax.set_ylabel("episodes")
     ax.set_xlim(-1.05, 1.05)
     ax.legend(fontsize=8)
-    if title:
-        ax.set_title(_literal(title), fontsize=10)
-    return _finish(fig, path)
+    return _finish(fig, path, ax=ax, title=title)
 
 
 def plot_ranking(
@@ -235,7 +233,7 @@ def plot_ranking(
     order = np.argsort(np.where(np.isnan(raw), -np.inf, raw), kind="stable")  # unscored at the bottom
     fig = Figure(figsize=(7, 1.2 + 0.35 * len(names)), layout="constrained")
     ax = fig.add_subplot()
-    m = np.asarray(means, dtype=float)[order]
+    m = raw[order]
     lo = np.asarray(lows, dtype=float)[order]
     hi = np.asarray(highs, dtype=float)[order]
     y = np.arange(len(order))
@@ -245,9 +243,7 @@ def plot_ranking(
     ax.set_xlim(min(-0.1, float(np.nanmin(lo, initial=0)) - 0.05), 1.05)
     ax.set_xlabel("VOC")
     ax.grid(axis="x", alpha=0.3)
-    if title:
-        ax.set_title(_literal(title), fontsize=10)
-    return _finish(fig, path)
+    return _finish(fig, path, ax=ax, title=title)
 
 
 def plot_roc(
@@ -270,12 +266,12 @@ def plot_roc(
     ax.set_ylim(-0.02, 1.02)
     ax.set_aspect("equal")
     ax.legend(loc="lower right", fontsize=8)
+    return _finish(fig, path, ax=ax, title=title)
+
+
+def _finish(fig: Figure, path: str | Path | None, *, ax=None, title: str | None = None) -> bytes:
     if title:
         ax.set_title(_literal(title), fontsize=10)
-    return _finish(fig, path)
-
-
-def _finish(fig: Figure, path: str | Path | None) -> bytes:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110)
     data = buffer.getvalue()

@@ -8,8 +8,6 @@ checked on the rest.
 """
 from __future__ import annotations
 
-import csv
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +29,7 @@ from gvl.apps.rundir import Row, episode_label, failed
 from gvl.errors import InputError
 from gvl.types import FAILED_STATUSES
 from gvl.sources.manifest import parse_success
+from gvl.sources.records import read_records
 
 FailedPolicy = Literal["failure", "exclude"]
 FAILED_SCORE = -1.0  # the paper's convention: a failed prediction scores the lowest VOC
@@ -141,17 +140,7 @@ def read_labels(path: str | Path) -> dict[str, bool]:
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such labels file")
-    if path.suffix.lower() in (".jsonl", ".json"):
-        records = []
-        for number, line in enumerate(path.read_text().splitlines(), 1):
-            if line.strip():
-                try:
-                    records.append((number, json.loads(line)))
-                except json.JSONDecodeError as exc:
-                    raise InputError(f"{path}:{number}: not JSON ({exc.msg})") from exc
-    else:
-        with path.open(newline="") as handle:
-            records = list(enumerate(csv.DictReader(handle), 2))
+    records = read_records(path)
     labels: dict[str, bool] = {}
     for number, record in records:
         if not isinstance(record, dict):

@@ -188,6 +188,9 @@ def candidate_thresholds(scores: Sequence[float]) -> np.ndarray:
     """
     distinct = np.unique(np.asarray(scores, dtype=float))
     midpoints = (distinct[:-1] + distinct[1:]) / 2
+    # Two adjacent floats have no float between them: their midpoint rounds up to the
+    # upper one, which would merge the two sides; the lower one cuts the same split.
+    midpoints = np.where(midpoints < distinct[1:], midpoints, distinct[:-1])
     return np.unique(np.concatenate([[-1.0], midpoints, distinct[-1:]]))
 
 

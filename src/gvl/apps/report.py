@@ -107,6 +107,10 @@ def _episode_view(row: Row, run: Run, frame_reader: FrameReader) -> EpisodeView:
             thumbnails = list(frame_reader(row, run))
         except Exception as exc:  # any unreadable source: degrade to the curve alone, say why
             note = f"no thumbnails: frames could not be read from {row.get('source')!s} ({type(exc).__name__}: {exc})"
+        if thumbnails is not None and len(thumbnails) != len(row["frame_indices"]):  # the source changed
+            note = (f"no thumbnails: {row.get('source')!s} gave {len(thumbnails)} frames "
+                    f"for {len(row['frame_indices'])} sampled")
+            thumbnails = None
     else:
         note = "no frames were sampled for this episode"
     voc = "failed" if failed(row) else f"{float(row['voc']):.3f}"

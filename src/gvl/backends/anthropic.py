@@ -7,20 +7,11 @@ retries nothing (`max_retries=0`); `gvl.client` does, the same way for every bac
 from __future__ import annotations
 
 import base64
-import functools
 import os
-from typing import Any, Mapping
+from typing import Any
 
-from gvl.backends.openai import retry_after_seconds
-from gvl.errors import (
-    BackendError,
-    ConnectionFailure,
-    InputError,
-    PermanentError,
-    RateLimitError,
-    RequestTimeout,
-    ServerError,
-)
+from gvl.backends._common import SettingsBackend, error_for_status, retry_after_seconds, scrub
+from gvl.errors import BackendError, ConnectionFailure, InputError, PermanentError, RequestTimeout
 from gvl.types import Completion, Prompt, TextPart, Usage
 
 # Stop reasons in OpenAI's vocabulary, which the rest of gvl reads.
@@ -51,7 +42,7 @@ def message_content(prompt: Prompt) -> list[dict[str, Any]]:
     return blocks
 
 
-class AnthropicBackend:
+class AnthropicBackend(SettingsBackend):
     """`AnthropicBackend("claude-sonnet-4-5")`; key from `api_key` or $ANTHROPIC_API_KEY.
 
     `timeout` is in seconds. `temperature` is sent only when given (recent Claude
@@ -59,6 +50,7 @@ class AnthropicBackend:
     """
 
     family = "anthropic"
+    _key_fields = ("max_tokens", "temperature", "base_url")
 
     def __init__(
         self,
@@ -78,28 +70,14 @@ class AnthropicBackend:
         self.timeout = timeout
         self.max_tokens = max_tokens
         self.temperature = temperature
-        if not (api_key or os.environ.get("ANTHROPIC_API_KEY") or os.environ.get("ANTHROPIC_AUTH_TOKEN")):
+        # kept only to scrub it from error messages
+        self._api_key = api_key or os.environ.get("ANTHROPIC_API_KEY") or os.environ.get("ANTHROPIC_AUTH_TOKEN")
+        if not self._api_key:
             raise InputError("no Anthropic API key: set ANTHROPIC_API_KEY or pass api_key")
         try:
             self._client = self._sdk.Anthropic(api_key=api_key, base_url=base_url, timeout=timeout, max_retries=0)
         except self._sdk.AnthropicError as exc:
             raise InputError(f"cannot set up the Anthropic client: {exc} (set ANTHROPIC_API_KEY)") from None
-
-    def __reduce__(self):
-        """Rebuild from settings in another process (Ray workers): the SDK client cannot be pickled."""
-        return (functools.partial(type(self), self.model, **self._options), ())
-
-    def __repr__(self) -> str:
-        return f"AnthropicBackend(model={self.model!r}, base_url={self.base_url!r})"
-
-    def cache_key(self) -> Mapping[str, Any]:
-        return {
-            "backend": self.family,
-            "model": self.model,
-            "max_tokens": self.max_tokens,
-            "temperature": self.temperature,
-            "base_url": self.base_url,
-        }
 
     def request(self, prompt: Prompt) -> dict[str, Any]:
         """Keyword arguments of `messages.create` for `prompt`."""
@@ -121,11 +99,11 @@ class AnthropicBackend:
         except sdk.APITimeoutError:
             raise RequestTimeout(f"Anthropic request timed out after {self.timeout:g} s") from None
         except sdk.APIConnectionError as exc:
-            raise ConnectionFailure(f"cannot reach Anthropic endpoint: {exc}") from None
+            raise ConnectionFailure(scrub(f"cannot reach Anthropic endpoint: {exc}", self._api_key)) from None
         except sdk.APIStatusError as exc:
             raise self._map_status_error(exc) from None
         except sdk.AnthropicError as exc:
-            raise PermanentError(f"Anthropic request failed: {exc}") from None
+            raise PermanentError(scrub(f"Anthropic request failed: {exc}", self._api_key)) from None
         text = "".join(block.text for block in message.content if block.type == "text")
         usage = message.usage
         input_tokens = usage.input_tokens + (usage.cache_creation_input_tokens or 0) + (usage.cache_read_input_tokens or 0)
@@ -138,11 +116,5 @@ class AnthropicBackend:
 
     def _map_status_error(self, exc: Any) -> BackendError:
         code = exc.status_code
-        message = f"Anthropic {code}: {getattr(exc, 'api_message', None) or exc.message}"
-        if code == 429:
-            return RateLimitError(message, retry_after=retry_after_seconds(exc.response.headers))
-        if code == 408:
-            return RequestTimeout(message)
-        if code >= 500:  # includes 529 overloaded
-            return ServerError(message, retry_after=retry_after_seconds(exc.response.headers))
-        return PermanentError(message)
+        message = scrub(f"Anthropic {code}: {getattr(exc, 'api_message', None) or exc.message}", self._api_key)
+        return error_for_status(code, message, retry_after_seconds(exc.response.headers))

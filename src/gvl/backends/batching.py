@@ -61,6 +61,8 @@ class BatchedBackend:
                     break
             try:
                 completions = self.backend.complete_batch([prompt for prompt, _ in batch])
+                if len(completions) != len(batch):  # a caller left without an answer would wait for ever
+                    raise RuntimeError(f"complete_batch gave {len(completions)} answers for {len(batch)} prompts")
             except BaseException as exc:  # every waiting caller gets the error, as its own call would
                 for _, answer in batch:
                     answer.set_exception(exc)

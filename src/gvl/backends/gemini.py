@@ -8,21 +8,12 @@ it. The SDK's own retries stay off (its default when `retry_options` is unset) s
 """
 from __future__ import annotations
 
-import functools
 import os
 import re
-from typing import Any, Mapping
+from typing import Any
 
-from gvl.backends.openai import retry_after_seconds
-from gvl.errors import (
-    BackendError,
-    ConnectionFailure,
-    InputError,
-    PermanentError,
-    RateLimitError,
-    RequestTimeout,
-    ServerError,
-)
+from gvl.backends._common import SettingsBackend, error_for_status, retry_after_seconds, scrub
+from gvl.errors import BackendError, ConnectionFailure, InputError, RequestTimeout
 from gvl.types import Completion, Prompt, TextPart, TokenLogprob, Usage
 
 # Finish reasons in OpenAI's vocabulary, which the rest of gvl reads: a blocked answer is
@@ -63,7 +54,7 @@ def _retry_delay(details: Any) -> float | None:
     error = details.get("error", details) if isinstance(details, dict) else {}
     for item in error.get("details", []) if isinstance(error, dict) else []:
         delay = item.get("retryDelay") if isinstance(item, dict) else None
-        match = re.fullmatch(r"([\d.]+)s", delay or "")
+        match = re.fullmatch(r"(\d+(?:\.\d+)?)s", delay or "")
         if match:
             return float(match.group(1))
     return None
@@ -84,7 +75,7 @@ def _logprobs(result: Any) -> tuple[TokenLogprob, ...] | None:
     return tuple(out)
 
 
-class GeminiBackend:
+class GeminiBackend(SettingsBackend):
     """`GeminiBackend("gemini-2.5-flash")`; key from `api_key`, $GEMINI_API_KEY or $GOOGLE_API_KEY.
 
     `vertexai=True` (with `project`, `location`) goes through Vertex AI with application
@@ -95,6 +86,8 @@ class GeminiBackend:
     """
 
     family = "gemini"
+    _repr_fields = ("model", "base_url", "vertexai")
+    _key_fields = ("temperature", "max_tokens", "thinking_budget", "vertexai", "base_url", "logprobs", "top_logprobs")
 
     def __init__(
         self,
@@ -125,6 +118,7 @@ class GeminiBackend:
         self.max_tokens = max_tokens
         self.thinking_budget = thinking_budget
         self.vertexai = vertexai
+        self._api_key: str | None = None  # kept only to scrub it from error messages
         http_options = self._types.HttpOptions(base_url=base_url, timeout=int(timeout * 1000))
         if vertexai:
             self._client = genai.Client(vertexai=True, project=project, location=location, http_options=http_options)
@@ -134,28 +128,9 @@ class GeminiBackend:
                 raise InputError(
                     "no Gemini API key: set GEMINI_API_KEY (or GOOGLE_API_KEY), or use vertexai=True"
                 )
+            self._api_key = key
             self._client = genai.Client(api_key=key, http_options=http_options)
         self._timeouts, self._transports = _transport_errors()
-
-    def __reduce__(self):
-        """Rebuild from settings in another process (Ray workers): the SDK client cannot be pickled."""
-        return (functools.partial(type(self), self.model, **self._options), ())
-
-    def __repr__(self) -> str:
-        return f"GeminiBackend(model={self.model!r}, base_url={self.base_url!r}, vertexai={self.vertexai})"
-
-    def cache_key(self) -> Mapping[str, Any]:
-        return {
-            "backend": self.family,
-            "model": self.model,
-            "temperature": self.temperature,
-            "max_tokens": self.max_tokens,
-            "thinking_budget": self.thinking_budget,
-            "vertexai": self.vertexai,
-            "base_url": self.base_url,
-            "logprobs": self.logprobs,
-            "top_logprobs": self.top_logprobs,
-        }
 
     # ------------------------------------------------------------------ request
 
@@ -194,7 +169,7 @@ class GeminiBackend:
         except self._timeouts as exc:
             raise RequestTimeout(f"Gemini request timed out after {self.timeout:g} s ({type(exc).__name__})") from None
         except self._transports as exc:
-            raise ConnectionFailure(f"cannot reach Gemini endpoint: {exc}") from None
+            raise ConnectionFailure(scrub(f"cannot reach Gemini endpoint: {exc}", self._api_key)) from None
         return self._completion(response)
 
     # ------------------------------------------------------------------ response
@@ -220,13 +195,8 @@ class GeminiBackend:
 
     def _map_api_error(self, exc: Any) -> BackendError:
         code = int(exc.code or 0)
-        message = f"Gemini {code} {exc.status or ''}: {exc.message or ''}".strip()
-        headers = getattr(exc.response, "headers", None) or {}
-        retry_after = retry_after_seconds(headers)
-        if code == 429:
-            return RateLimitError(message, retry_after=retry_after if retry_after is not None else _retry_delay(exc.details))
-        if code == 408:
-            return RequestTimeout(message)
-        if code >= 500:
-            return ServerError(message, retry_after=retry_after)
-        return PermanentError(message)
+        message = scrub(f"Gemini {code} {exc.status or ''}: {exc.message or ''}".strip(), self._api_key)
+        retry_after = retry_after_seconds(getattr(exc.response, "headers", None) or {})
+        if code == 429 and retry_after is None:
+            retry_after = _retry_delay(exc.details)
+        return error_for_status(code, message, retry_after)

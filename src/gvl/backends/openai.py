@@ -22,39 +22,30 @@ some servers echo the credentials they rejected.
 from __future__ import annotations
 
 import base64
-import email.utils
 import json
 import os
-import re
-import time
-from typing import Any, Mapping
-from urllib.parse import urlsplit, urlunsplit
+from typing import Any
+from urllib.parse import urlsplit
 
 import openai
 
-from gvl.errors import (
-    BackendError,
-    ConnectionFailure,
-    InputError,
-    PermanentError,
-    RateLimitError,
-    RequestTimeout,
-    ServerError,
-)
+from gvl.backends._common import SettingsBackend, error_for_status, retry_after_seconds, scrub
+from gvl.errors import BackendError, ConnectionFailure, InputError, RequestTimeout, ServerError
 from gvl.types import Completion, ImagePart, Prompt, TextPart, TokenLogprob, Usage
 
 OPENAI_HOST = "api.openai.com"
 PLACEHOLDER_KEY = "not-needed"
-_KEY_LIKE = re.compile(r"sk-[A-Za-z0-9_\-*.]{6,}")
-_MAX_DETAIL = 300
 
 
-class OpenAIBackend:
+class OpenAIBackend(SettingsBackend):
     """Any OpenAI-protocol chat model, called through the official `openai` SDK.
 
     `temperature=None` or `max_tokens=None` leave the parameter out of the request, for
     models that reject it (OpenAI's reasoning models accept only the default temperature).
     """
+
+    family = "openai"
+    _key_fields = ("base_url", "temperature", "max_tokens", "logprobs", "top_logprobs", "extra_body")
 
     def __init__(
         self,
@@ -78,6 +69,11 @@ class OpenAIBackend:
         self.top_logprobs = top_logprobs
         self.extra_body = dict(extra_body or {})
         self._api_key = api_key or os.environ.get("OPENAI_API_KEY") or self._placeholder_key()
+        # the resolved URL and key, so a worker process needs neither environment variable
+        self._options = dict(
+            base_url=self.base_url, api_key=self._api_key, temperature=temperature, max_tokens=max_tokens,
+            timeout=timeout, logprobs=logprobs, top_logprobs=top_logprobs, extra_body=self.extra_body,
+        )
         self._client = openai.OpenAI(
             api_key=self._api_key, base_url=self.base_url, timeout=timeout, max_retries=0
         )
@@ -93,33 +89,7 @@ class OpenAIBackend:
     def _is_openai(self) -> bool:
         return self.base_url is None or urlsplit(self.base_url).hostname == OPENAI_HOST
 
-    def __reduce__(self):
-        """Rebuild from settings in another process (Ray workers): the SDK client cannot be pickled."""
-        options = dict(
-            base_url=self.base_url, api_key=self._api_key, temperature=self.temperature,
-            max_tokens=self.max_tokens, timeout=self.timeout, logprobs=self.logprobs,
-            top_logprobs=self.top_logprobs, extra_body=self.extra_body,
-        )
-        return (_rebuild, (self.model, options))
-
-    def __repr__(self) -> str:
-        return f"OpenAIBackend(model={self.model!r}, base_url={self.base_url!r})"
-
     # ------------------------------------------------------------------ contract
-
-    def cache_key(self) -> dict[str, Any]:
-        """Everything that changes the answer; the key is left out, and so is any
-        user:password or query string in the URL, where credentials sometimes travel."""
-        return {
-            "backend": "openai",
-            "model": self.model,
-            "base_url": _without_credentials(self.base_url) if self.base_url else None,
-            "temperature": self.temperature,
-            "max_tokens": self.max_tokens,
-            "logprobs": self.logprobs,
-            "top_logprobs": self.top_logprobs,
-            "extra_body": self.extra_body,
-        }
 
     def complete(self, prompt: Prompt) -> Completion:
         try:
@@ -162,26 +132,12 @@ class OpenAIBackend:
         if isinstance(exc, openai.APIConnectionError):
             return ConnectionFailure(message)
         if isinstance(exc, openai.APIStatusError):
-            status = exc.status_code
-            retry_after = retry_after_seconds(exc.response.headers)
-            if status == 429:
-                return RateLimitError(message, retry_after=retry_after)
-            if status >= 500:
-                return ServerError(message, retry_after=retry_after)
-            if status == 408:
-                return RequestTimeout(message, retry_after=retry_after)
-            return PermanentError(message)
+            return error_for_status(exc.status_code, message, retry_after_seconds(exc.response.headers))
         # A 2xx body the SDK could not read: a misbehaving proxy or server, worth another try.
         return ServerError(message)
 
     def _scrub(self, text: str) -> str:
-        if self._api_key and self._api_key != PLACEHOLDER_KEY:
-            text = text.replace(self._api_key, "[redacted]")
-        return _KEY_LIKE.sub("[redacted]", text)[:_MAX_DETAIL]
-
-
-def _rebuild(model: str, options: Mapping[str, Any]) -> OpenAIBackend:
-    return OpenAIBackend(model, **options)
+        return scrub(text, self._api_key if self._api_key != PLACEHOLDER_KEY else None)
 
 
 def _content_part(part: TextPart | ImagePart) -> dict[str, Any]:
@@ -235,29 +191,3 @@ def _describe(exc: openai.APIError) -> str:
         return f"HTTP {exc.status_code}: {exc.message}"
     cause = f" ({exc.__cause__})" if exc.__cause__ else ""
     return f"{type(exc).__name__}: {exc.message}{cause}"
-
-
-def retry_after_seconds(headers: Mapping[str, str]) -> float | None:
-    """Seconds to wait from `retry-after-ms`, or `Retry-After` as seconds or an HTTP date."""
-    for name, scale in (("retry-after-ms", 1000.0), ("retry-after", 1.0)):
-        value = headers.get(name)
-        if value is None:
-            continue
-        try:
-            return max(0.0, float(value) / scale)
-        except ValueError:
-            pass
-    value = headers.get("retry-after")
-    if value:
-        parsed = email.utils.parsedate_tz(value)
-        if parsed is not None:
-            return max(0.0, email.utils.mktime_tz(parsed) - time.time())
-    return None
-
-
-def _without_credentials(url: str) -> str:
-    parts = urlsplit(url)
-    host = parts.hostname or ""
-    if parts.port:
-        host = f"{host}:{parts.port}"
-    return urlunsplit((parts.scheme, host, parts.path, "", ""))

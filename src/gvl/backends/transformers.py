@@ -18,8 +18,9 @@ import io
 import math
 import threading
 import time
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
+from gvl.backends._common import SettingsBackend
 from gvl.errors import InputError, PermanentError, RequestTimeout
 from gvl.types import Completion, Prompt, TextPart, TokenLogprob, Usage
 
@@ -62,7 +63,7 @@ def chat_messages(prompt: Prompt) -> list[dict[str, Any]]:
     return messages
 
 
-class TransformersBackend:
+class TransformersBackend(SettingsBackend):
     """`TransformersBackend("Qwen/Qwen2.5-VL-7B-Instruct", device="cuda", dtype="bfloat16")`.
 
     `device`: "auto" (CUDA, then Apple MPS, then CPU) or any torch device string.
@@ -74,6 +75,8 @@ class TransformersBackend:
     """
 
     family = "transformers"
+    _repr_fields = ("model", "device", "dtype")
+    _key_fields = ("revision", "dtype", "max_new_tokens", "temperature", "logprobs", "top_logprobs")
 
     def __init__(
         self,
@@ -112,30 +115,15 @@ class TransformersBackend:
         self.timeout = timeout
         self.logprobs = logprobs
         self.top_logprobs = top_logprobs
+        # settings, not weights, go to another process, which loads the model itself
+        self._options = dict(
+            device=device, dtype=dtype, attn_implementation=attn_implementation, batch_size=batch_size,
+            max_new_tokens=max_new_tokens, temperature=temperature, local_files_only=local_files_only,
+            revision=revision, trust_remote_code=trust_remote_code, timeout=timeout, logprobs=logprobs,
+            top_logprobs=top_logprobs,
+        )
         self._loaded: tuple[Any, Any] | None = None
         self._lock = threading.Lock()
-
-    def __reduce__(self):
-        """Ship settings, not weights, to another process; it loads the model itself."""
-        options = {k: getattr(self, k) for k in (
-            "device", "dtype", "attn_implementation", "batch_size", "max_new_tokens", "temperature",
-            "local_files_only", "revision", "trust_remote_code", "timeout", "logprobs", "top_logprobs")}
-        return (_rebuild, (self.model, options))
-
-    def __repr__(self) -> str:
-        return f"TransformersBackend(model={self.model!r}, device={self.device!r}, dtype={self.dtype!r})"
-
-    def cache_key(self) -> Mapping[str, Any]:
-        return {
-            "backend": self.family,
-            "model": self.model,
-            "revision": self.revision,
-            "dtype": self.dtype,
-            "max_new_tokens": self.max_new_tokens,
-            "temperature": self.temperature,
-            "logprobs": self.logprobs,
-            "top_logprobs": self.top_logprobs,
-        }
 
     # ------------------------------------------------------------------ loading
 
@@ -276,6 +264,3 @@ def _token_logprobs(torch: Any, tokenizer: Any, logprobs: Any, tokens: list[int]
         out.append(TokenLogprob(tokenizer.decode([token]), value if math.isfinite(value) else -math.inf, alternatives))
     return tuple(out)
 
-
-def _rebuild(model: str, options: Mapping[str, Any]) -> TransformersBackend:
-    return TransformersBackend(model, **options)

@@ -1,10 +1,25 @@
-"""What every VLM-backed estimator needs: a `Client` around whatever it was given."""
+"""What every VLM-backed estimator shares: a `Client`, argument checks, frame encoding, error rows.
+
+The estimators differ in what they ask; how they reach the model, sample and encode
+frames, add up costs and report a bad episode must not differ, so it lives here once.
+"""
 from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
 
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
+from gvl.errors import InputError
+from gvl.method.images import encode_image
+from gvl.method.sampling import sample_indices
 from gvl.pricing import PriceTable
-from gvl.types import Backend
+from gvl.types import Attempt, Backend, Prediction, Trajectory
+
+# Better answers first: a complete answer beats a partial one, a partial one beats a
+# refusal (which at least is an answer), and anything beats a transport failure.
+STATUS_RANK = {"ok": 4, "partial": 3, "refused": 2, "unparseable": 1, "error": 0}
 
 
 def as_client(backend: Backend | Client, cache: ResponseCache | bool = True, retry: RetryPolicy | None = None) -> Client:
@@ -13,3 +28,67 @@ def as_client(backend: Backend | Client, cache: ResponseCache | bool = True, ret
         return backend
     store = ResponseCache.default() if cache is True else (cache if isinstance(cache, ResponseCache) else None)
     return Client(backend, cache=store, retry=retry or RetryPolicy(), prices=PriceTable.load())
+
+
+def require_at_least(name: str, value: int, minimum: int) -> None:
+    """Bad settings fail at construction, not once per episode of a long batch."""
+    if value < minimum:
+        raise InputError(f"{name} must be at least {minimum}, got {value}")
+
+
+def add_costs(costs: Sequence[float | None]) -> float | None:
+    """The known costs' sum; None when no request had a price (unknown is not free)."""
+    known = [c for c in costs if c is not None]
+    return sum(known) if known else None
+
+
+class VLMEstimator:
+    """The common part of an estimator that asks a VLM about sampled, JPEG-encoded frames.
+
+    `backend` is a `Backend` (wrapped in a `Client` with the default response cache) or
+    a ready `Client`.
+    """
+
+    name: str
+    min_frames = 2  # fewer sampled frames than this cannot show progress
+
+    def __init__(
+        self,
+        backend: Backend | Client,
+        *,
+        num_frames: int,
+        image_size: int | None,
+        jpeg_quality: int,
+        cache: ResponseCache | bool,
+        retry: RetryPolicy | None,
+    ):
+        require_at_least("num_frames", num_frames, self.min_frames)
+        self.client = as_client(backend, cache, retry)
+        self.num_frames = num_frames
+        self.image_size = image_size
+        self.jpeg_quality = jpeg_quality
+
+    @property
+    def model(self) -> str:
+        return self.client.backend.model
+
+    def _encode(self, frames: Sequence[np.ndarray]) -> tuple[bytes, ...]:
+        return tuple(encode_image(f, self.image_size, self.jpeg_quality) for f in frames)
+
+    def _indices(self, trajectory: Trajectory) -> list[int]:
+        if len(trajectory) < 1:
+            raise InputError(f"trajectory {trajectory.id!r} has no frames")
+        return sample_indices(len(trajectory), self.num_frames)
+
+    def _sample(self, trajectory: Trajectory) -> tuple[list[int], tuple[bytes, ...]]:
+        """The sampled frames' indices and encoded images."""
+        indices = self._indices(trajectory)
+        return indices, self._encode(trajectory.frames.read(indices))
+
+    def _failed(self, trajectory: Trajectory, reason: str, **fields) -> Prediction:
+        """The row of an episode that could not be asked about: it is recorded, the batch goes on."""
+        return Prediction(
+            trajectory_id=trajectory.id, frame_indices=(), values=(), status="error", voc=None,
+            estimator=self.name, model=self.model, task=trajectory.task,
+            attempts=(Attempt(1, "error", reason),), raw=reason, **fields,
+        )

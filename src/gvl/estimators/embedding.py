@@ -21,6 +21,7 @@ import numpy as np
 
 from gvl.encoders import DEFAULT_ENCODER, ImageEncoder, load_encoder
 from gvl.errors import GVLError, InputError
+from gvl.estimators.base import require_at_least
 from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
 from gvl.types import Attempt, Prediction, Trajectory
@@ -59,8 +60,7 @@ class EmbeddingValue:
     def __init__(self, encoder: str = DEFAULT_ENCODER, num_frames: int = 30, goal: GoalMode = "auto"):
         if goal not in GOAL_MODES:
             raise InputError(f"unknown goal mode {goal!r}; choose one of {', '.join(GOAL_MODES)}")
-        if num_frames < 2:
-            raise InputError(f"num_frames must be at least 2, got {num_frames}")
+        require_at_least("num_frames", num_frames, 2)
         self.encoder_spec = encoder
         self.num_frames = num_frames
         self.goal = goal
@@ -102,7 +102,7 @@ class EmbeddingValue:
         try:
             if total < 1:
                 raise InputError(f"trajectory {trajectory.id} has no frames")
-            indices = [int(i) for i in sample_indices(total, self.num_frames)]
+            indices = sample_indices(total, self.num_frames)
             frames = trajectory.frames.read(indices)
             embeddings = self.encoder.embed_images(frames)
             goal, mode = self._goal_embedding(trajectory, embeddings)

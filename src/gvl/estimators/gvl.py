@@ -21,18 +21,13 @@ import numpy as np
 
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
-from gvl.estimators.base import as_client
 from gvl.errors import InputError
-from gvl.method.images import encode_image
+from gvl.estimators.base import STATUS_RANK, VLMEstimator, add_costs, require_at_least
 from gvl.method.parse import parse_answer, to_time_order
 from gvl.method.prompt import Frame, ShownFrames, build_prompt, default_progress, labels, permutation
 from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
 from gvl.types import Attempt, Backend, Prediction, Prompt, Trajectory, Usage
-
-# Better answers first: a complete answer beats a partial one, a partial one beats a
-# refusal (which at least is an answer), and anything beats a transport failure.
-_STATUS_RANK = {"ok": 4, "partial": 3, "refused": 2, "unparseable": 1, "error": 0}
 
 
 @dataclass(frozen=True)
@@ -60,15 +55,10 @@ class _Answer:
 
     @property
     def rank(self) -> tuple[int, int]:
-        return _STATUS_RANK[self.status], sum(not math.isnan(v) for v in self.values)
+        return STATUS_RANK[self.status], sum(not math.isnan(v) for v in self.values)
 
 
-def _add_costs(costs: Sequence[float | None]) -> float | None:
-    known = [c for c in costs if c is not None]
-    return sum(known) if known else None
-
-
-class GVL:
+class GVL(VLMEstimator):
     """Zero-shot (or in-context) value estimates for one trajectory per `predict` call.
 
     `backend` is a `Backend` (wrapped in a `Client` with the default response cache) or
@@ -95,25 +85,17 @@ class GVL:
         cache: ResponseCache | bool = True,
         retry: RetryPolicy | None = None,
     ):
-        if num_frames < 2:
-            raise InputError(f"num_frames must be at least 2, got {num_frames}")
-        if answer_attempts < 1 or permutations < 1:
-            raise InputError("answer_attempts and permutations must be at least 1")
-        self.client = as_client(backend, cache, retry)
-        self.num_frames = num_frames
+        require_at_least("answer_attempts", answer_attempts, 1)
+        require_at_least("permutations", permutations, 1)
+        super().__init__(backend, num_frames=num_frames, image_size=image_size, jpeg_quality=jpeg_quality,
+                         cache=cache, retry=retry)
         self.shuffle = shuffle
         self.seed = seed
         self.template = template
-        self.image_size = image_size
-        self.jpeg_quality = jpeg_quality
         self.answer_attempts = answer_attempts
         self.permutations = permutations
         self.examples = tuple(examples)
         self.example_frames = example_frames or num_frames
-
-    @property
-    def model(self) -> str:
-        return self.client.backend.model
 
     # ------------------------------------------------------------------ public verbs
 
@@ -132,13 +114,8 @@ class GVL:
 
     # ------------------------------------------------------------------ building
 
-    def _encode(self, frames: Sequence[np.ndarray]) -> tuple[bytes, ...]:
-        return tuple(encode_image(f, self.image_size, self.jpeg_quality) for f in frames)
-
     def _query(self, trajectory: Trajectory, examples: Sequence[Trajectory]) -> _Query:
-        if len(trajectory) < 1:
-            raise InputError(f"trajectory {trajectory.id!r} has no frames")
-        indices = tuple(sample_indices(len(trajectory), self.num_frames))
+        indices = tuple(self._indices(trajectory))
         frames = trajectory.frames
         images: tuple[Frame, ...]
         if getattr(frames, "layout", None) == "sequence":  # several cameras, each view its own image
@@ -210,7 +187,7 @@ class GVL:
             if status == "ok":
                 break
         assert best is not None
-        return replace(best, attempts=tuple(attempts), cost=_add_costs(costs))
+        return replace(best, attempts=tuple(attempts), cost=add_costs(costs))
 
     # ------------------------------------------------------------------ combining
 
@@ -238,20 +215,13 @@ class GVL:
             task=query.trajectory.task,
             attempts=tuple(replace(a, number=i + 1) for i, a in enumerate(attempts)),
             usage=sum((a.usage for a in attempts), Usage()),
-            cost=_add_costs([a.cost for a in answers]),
+            cost=add_costs([a.cost for a in answers]),
             descriptions=best.descriptions,
             raw=best.raw,
             uncertainty=spread,
             voc_samples=tuple(voc(a.values) if a in answered else None for a in answers) if len(answers) > 1 else (),
             flags=("clipped",) if any(a.clipped for a in answers) else (),
             num_frames_total=len(query.trajectory),
-        )
-
-    def _failed(self, trajectory: Trajectory, reason: str) -> Prediction:
-        return Prediction(
-            trajectory_id=trajectory.id, frame_indices=(), values=(), status="error", voc=None,
-            estimator=self.name, model=self.model, task=trajectory.task,
-            attempts=(Attempt(1, "error", reason),), raw=reason,
         )
 
 

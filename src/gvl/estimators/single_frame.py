@@ -19,24 +19,19 @@ from typing import Literal, Sequence
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
 from gvl.errors import InputError
-from gvl.estimators.base import as_client
-from gvl.method.images import encode_image
+from gvl.estimators.base import STATUS_RANK, VLMEstimator, add_costs, require_at_least
 from gvl.method.parse import parse_answer, to_time_order
 from gvl.method.prompt import ShownFrames, build_prompt
-from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
 from gvl.types import Attempt, Backend, Prediction, Prompt, Trajectory, Usage
 
-# Better outcomes first, as GVL ranks them: a refusal is at least an answer.
-_STATUS_RANK = {"ok": 4, "partial": 3, "refused": 2, "unparseable": 1, "error": 0}
 _LABELS = [1]  # the one frame of a query is shown as "Frame 1"
 
 
-class SingleFrame:
+class SingleFrame(VLMEstimator):
     """Per-frame progress from independent one-frame queries.
 
-    `backend` is a `Backend` (wrapped in a `Client` with the default cache) or a ready
-    `Client`. In-context examples are ignored (flagged): the ablation is zero-shot.
+    In-context examples are ignored (flagged): the ablation is zero-shot.
     """
 
     name = "single-frame"
@@ -54,28 +49,16 @@ class SingleFrame:
         cache: ResponseCache | bool = True,
         retry: RetryPolicy | None = None,
     ):
-        if num_frames < 2:
-            raise InputError(f"num_frames must be at least 2, got {num_frames}")
-        if answer_attempts < 1:
-            raise InputError(f"answer_attempts must be at least 1, got {answer_attempts}")
-        self.client = as_client(backend, cache, retry)
-        self.num_frames = num_frames
+        require_at_least("answer_attempts", answer_attempts, 1)
+        super().__init__(backend, num_frames=num_frames, image_size=image_size, jpeg_quality=jpeg_quality,
+                         cache=cache, retry=retry)
         self.template = template
-        self.image_size = image_size
-        self.jpeg_quality = jpeg_quality
         self.answer_attempts = answer_attempts
 
-    @property
-    def model(self) -> str:
-        return self.client.backend.model
-
-    def _sampled(self, trajectory: Trajectory) -> tuple[list[int], list[Prompt]]:
-        if len(trajectory) < 1:
-            raise InputError(f"trajectory {trajectory.id!r} has no frames")
-        indices = sample_indices(len(trajectory), self.num_frames)
-        images = [encode_image(f, self.image_size, self.jpeg_quality) for f in trajectory.frames.read(indices)]
+    def _query(self, trajectory: Trajectory) -> tuple[list[int], list[Prompt]]:
+        indices, images = self._sample(trajectory)
         if trajectory.goal is not None:
-            goal = encode_image(trajectory.goal, self.image_size, self.jpeg_quality)
+            goal = self._encode([trajectory.goal])[0]
         elif not trajectory.task:
             goal = images[-1]  # as GVL: the last frame names the goal when there is no task text
         else:
@@ -86,7 +69,7 @@ class SingleFrame:
 
     def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
         """One prompt per sampled frame, built but not sent (for dry runs and inspection)."""
-        return self._sampled(trajectory)[1]
+        return self._query(trajectory)[1]
 
     def _ask(self, prompt: Prompt, index: int) -> tuple[str, float, str | None, list[Attempt], list[float | None], str | None, bool]:
         """(status, value 0-1 or NaN, description, attempts, costs, answer text, clipped) for one frame."""
@@ -107,7 +90,7 @@ class SingleFrame:
             tried[-1] = replace(tried[-1], outcome=parsed.status)
             attempts.extend(tried)
             values, descriptions = to_time_order(parsed, (0,))
-            if _STATUS_RANK[parsed.status] > _STATUS_RANK[best[0]]:
+            if STATUS_RANK[parsed.status] > STATUS_RANK[best[0]]:
                 best = (parsed.status, values[0], descriptions[0], text, bool(parsed.clipped))
             if not math.isnan(values[0]):
                 break
@@ -115,14 +98,10 @@ class SingleFrame:
         return status, value, description, attempts, costs, text, clipped
 
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
-        base = dict(trajectory_id=trajectory.id, estimator=self.name, model=self.model,
-                    task=trajectory.task, num_frames_total=len(trajectory))
         try:
-            indices, prompts = self._sampled(trajectory)
+            indices, prompts = self._query(trajectory)
         except (InputError, OSError, ValueError) as exc:  # one bad episode never stops a batch
-            reason = f"{type(exc).__name__}: {exc}"
-            return Prediction(frame_indices=(), values=(), status="error", voc=None,
-                              attempts=(Attempt(1, "error", reason),), raw=reason, **base)
+            return self._failed(trajectory, f"{type(exc).__name__}: {exc}", num_frames_total=len(trajectory))
         values, descriptions, attempts, costs, texts, statuses = [], [], [], [], [], []
         clipped = False
         for index, prompt in zip(indices, prompts):
@@ -140,19 +119,22 @@ class SingleFrame:
         elif answered:
             overall = "partial"
         else:
-            overall = max(statuses, key=_STATUS_RANK.__getitem__)
+            overall = max(statuses, key=STATUS_RANK.__getitem__)
         flags = (("clipped",) if clipped else ()) + (("examples-ignored",) if examples else ())
-        known = [c for c in costs if c is not None]
         return Prediction(
+            trajectory_id=trajectory.id,
+            estimator=self.name,
+            model=self.model,
+            task=trajectory.task,
+            num_frames_total=len(trajectory),
             frame_indices=tuple(indices),
             values=tuple(values),
             status=overall,  # type: ignore[arg-type]
             voc=voc(values),  # None when fewer than two frames got a value
             attempts=tuple(attempts),
             usage=sum((a.usage for a in attempts), Usage()),
-            cost=sum(known) if known else None,
+            cost=add_costs(costs),
             descriptions=tuple(descriptions),
             raw="\n".join(texts),
             flags=flags,
-            **base,
         )

@@ -25,10 +25,8 @@ from typing import Literal, Sequence
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
 from gvl.errors import InputError
-from gvl.estimators.base import as_client
-from gvl.method.images import encode_image
+from gvl.estimators.base import VLMEstimator, add_costs, require_at_least
 from gvl.method.parse import REFUSAL  # one definition of "the model declined" for every parser
-from gvl.method.sampling import sample_indices
 from gvl.types import Attempt, Backend, ImagePart, Part, Prediction, Prompt, TextPart, TokenLogprob, Trajectory, Usage
 
 # What an OpenAI-compatible backend needs for a confidence: the answer token's alternatives.
@@ -151,11 +149,10 @@ def yes_probability(tokens: Sequence[TokenLogprob], text: str, answer: YesNo) ->
 # ----------------------------------------------------------------------- the estimator
 
 
-class SuccessVQA:
+class SuccessVQA(VLMEstimator):
     """Did the robot succeed? One question per trajectory, over its subsampled video.
 
-    `backend` is a `Backend` (wrapped in a `Client` with the default cache) or a ready
-    `Client`; build an OpenAI-compatible backend with `**CONFIDENCE_OPTIONS` to get a
+    Build an OpenAI-compatible backend with `**CONFIDENCE_OPTIONS` to get a
     confidence from log-probabilities. An answer that is refused or unreadable is asked
     again (uncached) up to `answer_attempts` times. In-context examples are ignored
     (flagged): the baseline is zero-shot, as in the paper.
@@ -164,6 +161,7 @@ class SuccessVQA:
     name = "success-vqa"
     reasoning = False
     answer_tokens = 3  # what a dry run should expect each request to generate
+    min_frames = 1  # a success judgement needs no progress, so even one frame can be asked about
 
     def __init__(
         self,
@@ -176,26 +174,14 @@ class SuccessVQA:
         cache: ResponseCache | bool = True,
         retry: RetryPolicy | None = None,
     ):
-        if num_frames < 1:
-            raise InputError(f"num_frames must be at least 1, got {num_frames}")
-        if answer_attempts < 1:
-            raise InputError(f"answer_attempts must be at least 1, got {answer_attempts}")
-        self.client = as_client(backend, cache, retry)
-        self.num_frames = num_frames
-        self.image_size = image_size
-        self.jpeg_quality = jpeg_quality
+        require_at_least("answer_attempts", answer_attempts, 1)
+        super().__init__(backend, num_frames=num_frames, image_size=image_size, jpeg_quality=jpeg_quality,
+                         cache=cache, retry=retry)
         self.answer_attempts = answer_attempts
 
-    @property
-    def model(self) -> str:
-        return self.client.backend.model
-
     def _query(self, trajectory: Trajectory) -> tuple[list[int], Prompt]:
-        if len(trajectory) < 1:
-            raise InputError(f"trajectory {trajectory.id!r} has no frames")
-        indices = sample_indices(len(trajectory), self.num_frames)
-        frames = [encode_image(f, self.image_size, self.jpeg_quality) for f in trajectory.frames.read(indices)]
-        goal = None if trajectory.goal is None else encode_image(trajectory.goal, self.image_size, self.jpeg_quality)
+        indices, frames = self._sample(trajectory)
+        goal = None if trajectory.goal is None else self._encode([trajectory.goal])[0]
         return indices, success_prompt(trajectory.task, frames, goal, self.reasoning)
 
     def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
@@ -203,14 +189,10 @@ class SuccessVQA:
         return [self._query(trajectory)[1]]
 
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
-        base = dict(trajectory_id=trajectory.id, estimator=self.name, model=self.model,
-                    task=trajectory.task, num_frames_total=len(trajectory), voc=None)
         try:
             indices, prompt = self._query(trajectory)
         except (InputError, OSError, ValueError) as exc:  # one bad episode never stops a batch
-            reason = f"{type(exc).__name__}: {exc}"
-            return Prediction(frame_indices=(), values=(), status="error", attempts=(Attempt(1, "error", reason),),
-                              raw=reason, **base)
+            return self._failed(trajectory, f"{type(exc).__name__}: {exc}", num_frames_total=len(trajectory))
         attempts: list[Attempt] = []
         costs: list[float | None] = []
         read, text, logprobs = YesNo("unparseable"), None, None
@@ -231,6 +213,7 @@ class SuccessVQA:
             if read.status == "ok":
                 break
         flags: list[str] = ["examples-ignored"] if examples else []
+        probability = None
         if read.answer is not None:
             probability, both = yes_probability(logprobs or (), text or "", read)
             if probability is None:
@@ -241,18 +224,22 @@ class SuccessVQA:
                 if not both:
                     flags.append("other_answer_not_in_top_logprobs")
             flags.insert(0, f"answer:{'yes' if read.answer else 'no'}")
-        known = [c for c in costs if c is not None]
         return Prediction(
+            trajectory_id=trajectory.id,
+            estimator=self.name,
+            model=self.model,
+            task=trajectory.task,
+            num_frames_total=len(trajectory),
             frame_indices=tuple(indices),
             values=(math.nan,) * len(indices),
             status=status,  # type: ignore[arg-type]
+            voc=None,
             attempts=tuple(attempts),
             usage=sum((a.usage for a in attempts), Usage()),
-            cost=sum(known) if known else None,
+            cost=add_costs(costs),
             raw=text,
             flags=tuple(flags),
-            success_probability=probability if read.answer is not None else None,
-            **base,
+            success_probability=probability,
         )
 
 

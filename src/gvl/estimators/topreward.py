@@ -31,9 +31,8 @@ import numpy as np
 
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
-from gvl.estimators.base import as_client
 from gvl.errors import BackendError, InputError
-from gvl.method.images import encode_image
+from gvl.estimators.base import VLMEstimator, add_costs, require_at_least
 from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
 from gvl.pricing import PriceTable
@@ -49,16 +48,15 @@ ANSWER = "True"
 # its most likely alternatives (20 is the most OpenAI's API allows; vLLM allows more).
 OPENAI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0}
 
+# Gemini's equivalent; its thinking models must not spend the one token on reasoning.
+GEMINI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0,
+                                  "thinking_budget": 0}
+
 
 def as_sentence(task: str) -> str:
     """The instruction as a sentence, so the statement reads "... open the drawer. Decide ..."."""
     task = " ".join(task.split())
     return task if task.endswith((".", "!", "?")) else task + "."
-
-
-# Gemini's equivalent; its thinking models must not spend the one token on reasoning.
-GEMINI_OPTIONS: dict[str, Any] = {"logprobs": True, "top_logprobs": 20, "max_tokens": 1, "temperature": 0.0,
-                                  "thinking_budget": 0}
 
 
 def backend_options(family: str) -> dict[str, Any]:
@@ -95,7 +93,7 @@ def true_logprob(alternatives: Sequence[tuple[str, float]]) -> float | None:
     return float(np.logaddexp.reduce(matches)) if len(matches) > 1 else float(matches[0])
 
 
-class TOPReward:
+class TOPReward(VLMEstimator):
     """Likelihood-based progress for one trajectory per `predict` call.
 
     `num_frames` frames are sampled as for GVL; `num_prefixes` prefixes of them are scored
@@ -119,11 +117,10 @@ class TOPReward:
         retry: RetryPolicy | None = None,
         prices: PriceTable | None = None,
     ):
-        if num_frames < 2:
-            raise InputError(f"num_frames must be at least 2, got {num_frames}")
-        if num_prefixes is not None and num_prefixes < 2:
-            raise InputError(f"num_prefixes must be at least 2, got {num_prefixes}")
-        self.client = as_client(backend, cache, retry)
+        if num_prefixes is not None:
+            require_at_least("num_prefixes", num_prefixes, 2)
+        super().__init__(backend, num_frames=num_frames, image_size=image_size, jpeg_quality=jpeg_quality,
+                         cache=cache, retry=retry)
         if self.client is not backend and prices is not None:  # a caller's own Client keeps its settings
             self.client.prices = prices
         inner = self.client.backend
@@ -134,26 +131,16 @@ class TOPReward:
                 f"({inner.model}) does not return: use a transformers model, or an OpenAI-compatible "
                 f"server or Gemini model with logprobs: make_backend(model, ..., **backend_options(family))"
             )
-        self.num_frames = num_frames
         self.num_prefixes = num_prefixes
         self.max_prefix_frames = max_prefix_frames
-        self.image_size = image_size
-        self.jpeg_quality = jpeg_quality
-
-    @property
-    def model(self) -> str:
-        return self.client.backend.model
 
     # ------------------------------------------------------------------ prompts
 
-    def _sampled(self, trajectory: Trajectory) -> tuple[list[int], list[bytes]]:
-        if len(trajectory) < 1:
-            raise InputError(f"trajectory {trajectory.id!r} has no frames")
+    def _sample(self, trajectory: Trajectory) -> tuple[list[int], tuple[bytes, ...]]:
+        indices = self._indices(trajectory)
         if not trajectory.task:
             raise InputError(f"trajectory {trajectory.id!r} has no task text; TOPReward's statement needs one")
-        indices = sample_indices(len(trajectory), self.num_frames)
-        frames = trajectory.frames.read(indices)
-        return indices, [encode_image(f, self.image_size, self.jpeg_quality) for f in frames]
+        return indices, self._encode(trajectory.frames.read(indices))
 
     def prefix_prompt(self, images: Sequence[bytes], task: str) -> Prompt:
         """The frames of one prefix, then the statement; the answer follows it."""
@@ -166,7 +153,7 @@ class TOPReward:
 
     def prompts(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> list[Prompt]:
         """Every prefix prompt, built but not sent (for dry runs and inspection)."""
-        _, images = self._sampled(trajectory)
+        _, images = self._sample(trajectory)
         return [self.prefix_prompt(images[: end + 1], trajectory.task) for end in prefix_ends(len(images), self.num_prefixes)]
 
     # ------------------------------------------------------------------ scoring
@@ -208,7 +195,7 @@ class TOPReward:
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
         """Scores every prefix; `examples` are not used (TOPReward is zero-shot)."""
         try:
-            indices, images = self._sampled(trajectory)
+            indices, images = self._sample(trajectory)
         except InputError as exc:
             return self._failed(trajectory, str(exc))
         ends = prefix_ends(len(images), self.num_prefixes)
@@ -227,7 +214,6 @@ class TOPReward:
             status = "ok" if scored == len(values) else "partial"
         else:  # nothing scored: a transport failure, or answers without a usable log-probability
             status = "error" if "error" in problems else "unparseable"
-        known = [c for c in costs if c is not None]
         flags = tuple(sorted(problems - {"error"})) + (("constant_scores",) if constant else ())
         return Prediction(
             trajectory_id=trajectory.id,
@@ -240,15 +226,8 @@ class TOPReward:
             task=trajectory.task,
             attempts=tuple(attempts),
             usage=usage,
-            cost=sum(known) if known else None,
+            cost=add_costs(costs),
             raw=json.dumps({"logprob_true": [None if math.isnan(v) else v for v in logprobs]}),
             flags=flags,
             num_frames_total=len(trajectory),
-        )
-
-    def _failed(self, trajectory: Trajectory, reason: str) -> Prediction:
-        return Prediction(
-            trajectory_id=trajectory.id, frame_indices=(), values=(), status="error", voc=None,
-            estimator=self.name, model=self.model, task=trajectory.task,
-            attempts=(Attempt(1, "error", reason),), raw=reason,
         )

@@ -48,10 +48,9 @@ class EpisodeWork:
                                         "source": self.dataset.source})
             return error_row(stub, f"{type(exc).__name__}: {exc}", name, model, time.monotonic() - start)
         try:
-            prediction = self.estimator.predict(trajectory)
+            return episode_row(trajectory, self.estimator.predict(trajectory), time.monotonic() - start)
         except Exception as exc:  # a decoder or estimator bug on one episode must not stop thousands
             return error_row(trajectory, f"{type(exc).__name__}: {exc}", name, model, time.monotonic() - start)
-        return episode_row(trajectory, prediction, time.monotonic() - start)
 
 
 def _ray_work(open_args: dict[str, Any], share: float, make_estimator: EstimatorFactory) -> EpisodeWork:

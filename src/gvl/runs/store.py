@@ -74,7 +74,8 @@ def _plain(value: Any) -> Any:
 
 
 def _finite(x: float | None) -> float | None:
-    return None if x is None or math.isnan(x) else float(x)
+    """None for a missing or non-finite number: the journal is strict JSON (no NaN)."""
+    return None if x is None or not math.isfinite(x) else float(x)
 
 
 def _identity(trajectory: Trajectory) -> dict[str, Any]:
@@ -98,14 +99,14 @@ def episode_row(trajectory: Trajectory, prediction: Prediction, seconds: float |
     row.update({
         "status": prediction.status,
         "voc": _finite(prediction.voc),
-        "success_probability": prediction.success_probability,
+        "success_probability": _finite(prediction.success_probability),
         "coverage": prediction.coverage,
         "num_attempts": len(prediction.attempts),
         "attempts": [{"number": a.number, "outcome": a.outcome, "detail": a.detail, "cached": a.cached,
                       "seconds": round(a.seconds, 4)} for a in prediction.attempts],
         "input_tokens": prediction.usage.input_tokens,
         "output_tokens": prediction.usage.output_tokens,
-        "cost": prediction.cost,
+        "cost": _finite(prediction.cost),
         "model": prediction.model,
         "estimator": prediction.estimator,
         "frame_indices": [int(i) for i in prediction.frame_indices],
@@ -205,7 +206,10 @@ class RunStore:
         self._lock = threading.Lock()
         config_path = self.root / CONFIG
         if config_path.exists():
-            old = json.loads(config_path.read_text())
+            try:
+                old = json.loads(config_path.read_text())
+            except ValueError as exc:
+                raise InputError(f"{config_path}: not JSON ({exc}); use another --output or delete that folder") from exc
             changed = [k for k in identity if old.get(k) != self.config.get(k)]
             if changed:
                 raise InputError(
@@ -224,25 +228,13 @@ class RunStore:
         offsets: dict[int, int] = {}
         if not self.journal.exists():
             return offsets
-        good_end = 0
         with open(self.journal, "rb") as f:
-            while True:
-                start = f.tell()
-                line = f.readline()
-                if not line:
+            for start, row in _journal_lines(f, self.journal):
+                if row is None:  # a torn last line: the kill landed mid-write
+                    os.truncate(self.journal, start)
                     break
-                try:
-                    if not line.endswith(b"\n"):
-                        raise ValueError("torn line")
-                    row = json.loads(line)
-                    offsets[int(row["episode_index"])] = start  # a later line (a retry) supersedes
-                    self._note(row)
-                except (ValueError, KeyError):
-                    break
-                good_end = f.tell()
-        if good_end != self.journal.stat().st_size:
-            with open(self.journal, "r+b") as f:
-                f.truncate(good_end)
+                offsets[int(row["episode_index"])] = start  # a later line (a retry) supersedes
+                self._note(row)
         return offsets
 
     def _note(self, row: Mapping[str, Any]) -> None:
@@ -365,12 +357,40 @@ def read_rows(run_dir: str | Path) -> Iterator[dict[str, Any]]:
         raise InputError(f"{run_dir}: not a gvl run directory (no {JOURNAL})")
     latest: dict[int, dict] = {}
     with open(journal, "rb") as f:
-        for line in f:
-            if line.endswith(b"\n"):
-                row = json.loads(line)
+        for _, row in _journal_lines(f, journal):
+            if row is not None:
                 latest[int(row["episode_index"])] = row
     for episode in sorted(latest):
         yield latest[episode]
+
+
+def _journal_lines(f, journal: Path) -> Iterator[tuple[int, dict[str, Any] | None]]:
+    """(byte offset, row) per journal line; row None for a torn last line.
+
+    Only the last line can be torn (lines are appended one at a time); a bad line
+    before it means the file was damaged, and cutting there would drop the finished
+    episodes after it, so that is an error naming the line instead.
+    """
+    number = 0
+    while True:
+        start = f.tell()
+        line = f.readline()
+        if not line:
+            return
+        number += 1
+        try:
+            row = json.loads(line)
+            int(row["episode_index"])
+        except (ValueError, KeyError, TypeError) as exc:
+            if f.read(1):
+                raise InputError(f"{journal} line {number}: not an episode row ({exc}); "
+                                 "the journal is damaged") from exc
+            yield start, None
+            return
+        if not line.endswith(b"\n"):
+            yield start, None
+            return
+        yield start, row
 
 
 def _write_atomic(path: Path, text: str) -> None:

@@ -24,6 +24,7 @@ from gvl.sim.policies import KINDS
 from gvl.sim.render import DEFAULT_CAMERAS, DEFAULT_SIZE, METAWORLD_CAMERAS
 from gvl.sim.rollout import CONTROL_HZ, Scene, SimEpisode, rollout
 from gvl.sim.tasks import DEFAULT_TASKS, get_tasks
+from gvl.sources.records import read_records
 
 log = logging.getLogger(__name__)
 
@@ -184,11 +185,4 @@ def read_manifest(root: str | Path) -> list[dict]:
     path = Path(root) / MANIFEST
     if not path.is_file():
         raise InputError(f"{path}: no manifest (not a dataset made by `gvl sim generate`)")
-    rows = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as exc:
-                raise InputError(f"{path}:{number}: not JSON ({exc})") from exc
-    return rows
+    return [row for _, row in read_records(path, json_lines=True)]

@@ -40,6 +40,21 @@ def tile(views: Sequence[np.ndarray], layout: Layout = "row") -> np.ndarray:
     return canvas
 
 
+def choose_cameras(requested: Sequence[str] | None, available: Sequence[str], where: object,
+                   kind: str = "cameras") -> list[str]:
+    """The cameras to read: those asked for (each must exist), else the first available."""
+    chosen = list(requested) if requested else list(available[:1])
+    unknown = [c for c in chosen if c not in available]
+    if unknown:
+        raise InputError(f"{where}: no camera {unknown}; {kind} are {list(available)}")
+    return chosen
+
+
+def combined(views: Sequence[FrameSource], names: Sequence[str], layout: Layout = "row") -> FrameSource:
+    """One camera's frames as they are; several as one `MultiCameraFrames`."""
+    return views[0] if len(views) == 1 else MultiCameraFrames(views, names, layout)
+
+
 class MultiCameraFrames:
     """Time-aligned views of one episode; every camera must have the same frame count."""
 

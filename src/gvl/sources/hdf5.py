@@ -20,8 +20,10 @@ from natsort import natsorted
 from PIL import Image
 
 from gvl.errors import InputError
-from gvl.sources.cameras import MultiCameraFrames
+from gvl.sources.cameras import choose_cameras, combined
 from gvl.sources.datasets import EpisodeDataset
+from gvl.sources.indices import checked_indices
+from gvl.sources.manifest import parse_success
 from gvl.types import Trajectory
 
 
@@ -51,14 +53,12 @@ class HDF5Frames:
         return self.length
 
     def read(self, indices: Sequence[int]) -> list[np.ndarray]:
-        for i in indices:
-            if not 0 <= i < self.length:
-                raise IndexError(f"{self.path}:{self.key}: frame {i} out of range ({self.length} frames)")
-        unique = sorted(set(int(i) for i in indices))
+        indices = checked_indices(indices, self.length, f"{self.path}:{self.key}")
+        unique = sorted(set(indices))
         with _h5py().File(self.path, "r") as f:
             rows = f[self.key][unique] if unique else []
         frames = {i: self._decode(row) for i, row in zip(unique, rows)}
-        return [frames[int(i)].copy() for i in indices]
+        return [frames[i].copy() for i in indices]
 
     def _decode(self, row: np.ndarray) -> np.ndarray:
         if not self.compressed:
@@ -86,10 +86,7 @@ class HDF5Dataset(EpisodeDataset):
         if not available_cameras:
             raise InputError(f"{files[0]}: no camera images found (expected /observations/images/<camera> "
                              "or data/demo_N/obs/<camera>_image)")
-        self.cameras = [c.removesuffix("_image") for c in cameras] if cameras else available_cameras[:1]
-        unknown = [c for c in self.cameras if c not in available_cameras]
-        if unknown:
-            raise InputError(f"{self.path}: no camera {unknown}; cameras are {available_cameras}")
+        self.cameras = choose_cameras([c.removesuffix("_image") for c in cameras or ()], available_cameras, self.path)
         if self.layout == "robomimic":
             if len(files) != 1:
                 raise InputError(f"{self.path}: pass one robomimic file, not a folder of them")
@@ -123,9 +120,9 @@ class HDF5Dataset(EpisodeDataset):
             views = [HDF5Frames(file, f"observations/images/{c}") for c in self.cameras]
             with _h5py().File(file, "r") as f:
                 task = self.task_override or _task_attr(f.attrs)
-                success = bool(f.attrs["success"]) if "success" in f.attrs else None
+                success = _success_attr(f.attrs, file)
             episode_id = f"{self.name}/{file.stem}"
-        frames = views[0] if len(views) == 1 else MultiCameraFrames(views, self.cameras, self.camera_layout)
+        frames = combined(views, self.cameras, self.camera_layout)
         return Trajectory(id=episode_id, frames=frames, task=task,
                           metadata={"episode_index": index, "dataset": self.name, "source": str(file),
                                     "success": success, "cameras": list(self.cameras), "layout": self.layout})
@@ -137,6 +134,16 @@ def _task_attr(attrs) -> str | None:
             value = attrs[key]
             return value.decode() if isinstance(value, bytes) else str(value)
     return None
+
+
+def _success_attr(attrs, file: Path) -> bool | None:
+    """The `success` attribute; text ("False", b"no") read as a manifest label, not as truthy."""
+    if "success" not in attrs:
+        return None
+    value = attrs["success"]
+    if isinstance(value, (bytes, np.bytes_)):
+        value = value.decode()
+    return parse_success(value, f"{file} attribute success") if isinstance(value, str) else bool(value)
 
 
 def _robomimic_task(attrs) -> str | None:

@@ -21,8 +21,9 @@ from typing import Any, Sequence
 import pyarrow.parquet as pq
 
 from gvl.errors import InputError
-from gvl.sources.cameras import MultiCameraFrames
+from gvl.sources.cameras import choose_cameras, combined
 from gvl.sources.datasets import EpisodeDataset
+from gvl.sources.records import read_records
 from gvl.sources.video import VideoFrames
 from gvl.types import FrameSource, Trajectory
 
@@ -71,10 +72,7 @@ class LeRobotEpisodes(EpisodeDataset):
         video_keys = [k for k, f in features.items() if f.get("dtype") == "video"]
         if not video_keys:
             raise InputError(f"{info_path}: no video features (image-in-parquet datasets are not supported)")
-        self.cameras = list(cameras) if cameras else video_keys[:1]
-        unknown = [c for c in self.cameras if c not in video_keys]
-        if unknown:
-            raise InputError(f"{self.root}: no camera {unknown}; video keys are {video_keys}")
+        self.cameras = choose_cameras(cameras, video_keys, self.root, "video keys")
         self.camera_layout = camera_layout
         self.task_override = task
         if self.version.startswith("v3"):
@@ -91,12 +89,7 @@ class LeRobotEpisodes(EpisodeDataset):
 
     def _read_v2_episodes(self) -> dict[int, dict[str, Any]]:
         path = self.root / "meta" / "episodes.jsonl"
-        rows = []
-        try:
-            with open(path) as f:
-                rows = [json.loads(line) for line in f if line.strip()]
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: unreadable ({exc})") from exc
+        rows = [row for _, row in read_records(path, json_lines=True)]
         episodes, start = {}, 0
         for row in sorted(rows, key=lambda r: int(r["episode_index"])):
             index, length = int(row["episode_index"]), int(row["length"])
@@ -151,7 +144,7 @@ class LeRobotEpisodes(EpisodeDataset):
             raise InputError(f"{self.root}: no episode {index}")
         meta = self._episodes[index]
         views = [self._camera_frames(index, key) for key in self.cameras]
-        frames = views[0] if len(views) == 1 else MultiCameraFrames(views, self.cameras, self.camera_layout)
+        frames = combined(views, self.cameras, self.camera_layout)
         task = self.task_override or ("; ".join(meta["tasks"]) if meta["tasks"] else None)
         return Trajectory(
             id=f"{self.name}/episode_{index:06d}", frames=frames, task=task, fps=self.fps,

@@ -8,13 +8,13 @@ only when an episode is scored.
 """
 from __future__ import annotations
 
-import csv
-import json
+import math
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
 
 from gvl.errors import InputError
 from gvl.sources.datasets import EpisodeDataset
+from gvl.sources.records import read_records
 from gvl.types import Trajectory
 
 _TRUE = {"1", "true", "yes", "y", "success", "t"}
@@ -43,26 +43,29 @@ def parse_success(value: Any, where: str) -> bool | None:
     raise InputError(f"{where}: success label {value!r} is not true/false, 1/0 or yes/no")
 
 
+def _fps(value: Any, where: str) -> float | None:
+    if value in (None, ""):
+        return None
+    try:
+        fps = float(value)
+    except (TypeError, ValueError):
+        fps = math.nan
+    if not math.isfinite(fps) or fps <= 0:
+        raise InputError(f"{where}: fps {value!r} is not a positive number")
+    return fps
+
+
 def read_manifest(path: Path) -> list[Entry]:
     """The manifest's rows, checked (a missing path column or a bad label names the line)."""
-    try:
-        if path.suffix.lower() == ".jsonl":
-            with open(path) as f:
-                records = [(n, json.loads(line)) for n, line in enumerate(f, 1) if line.strip()]
-        else:
-            with open(path, newline="") as f:
-                records = list(enumerate(csv.DictReader(f), 2))
-    except (OSError, ValueError, csv.Error) as exc:
-        raise InputError(f"{path}: unreadable manifest ({exc})") from exc
+    records = read_records(path, json_lines=path.suffix.lower() == ".jsonl")
     entries = []
     for line, record in records:
         where = f"{path} line {line}"
         if not isinstance(record, dict) or not record.get("path"):
             raise InputError(f"{where}: no `path`")
-        fps = record.get("fps")
         entries.append(Entry(
             str(record["path"]), (record.get("task") or None), parse_success(record.get("success"), where),
-            record.get("dataset") or None, record.get("id") or None, float(fps) if fps not in (None, "") else None,
+            record.get("dataset") or None, record.get("id") or None, _fps(record.get("fps"), where),
         ))
     if not entries:
         raise InputError(f"{path}: the manifest has no rows")

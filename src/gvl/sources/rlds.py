@@ -14,8 +14,9 @@ from typing import Sequence
 import numpy as np
 
 from gvl.errors import InputError
-from gvl.sources.cameras import MultiCameraFrames
+from gvl.sources.cameras import choose_cameras, combined
 from gvl.sources.datasets import EpisodeDataset
+from gvl.sources.indices import checked_indices
 from gvl.types import Trajectory
 
 
@@ -62,8 +63,9 @@ class RLDSFrames:
         return self.length
 
     def read(self, indices: Sequence[int]) -> list[np.ndarray]:
+        checked = checked_indices(indices, self.length, f"RLDS episode {self.steps.index} camera {self.camera}")
         steps = self.steps.load()
-        return [np.asarray(steps[i]["observation"][self.camera], dtype=np.uint8)[..., :3].copy() for i in indices]
+        return [np.asarray(steps[i]["observation"][self.camera], dtype=np.uint8)[..., :3].copy() for i in checked]
 
 
 class RLDSDataset(EpisodeDataset):
@@ -78,10 +80,7 @@ class RLDSDataset(EpisodeDataset):
         images = [k for k, f in observation.items() if len(getattr(f, "shape", ())) == 3]
         if not images:
             raise InputError(f"{self.path}: no image observations in the steps")
-        self.cameras = list(cameras) if cameras else images[:1]
-        unknown = [c for c in self.cameras if c not in images]
-        if unknown:
-            raise InputError(f"{self.path}: no camera {unknown}; image observations are {images}")
+        self.cameras = choose_cameras(cameras, images, self.path, "image observations")
         total = self.builder.info.splits[split].num_examples
         super().__init__(range(total), episodes, {"source": self.source, "episodes": episodes,
                                                   "cameras": self.cameras, "camera_layout": camera_layout, "task": task})
@@ -90,7 +89,7 @@ class RLDSDataset(EpisodeDataset):
         steps = _EpisodeSteps(self.builder, self.split, index)
         loaded = steps.load()  # RLDS has no per-episode length index: the steps say how long it is
         views = [RLDSFrames(steps, c, len(loaded)) for c in self.cameras]
-        frames = views[0] if len(views) == 1 else MultiCameraFrames(views, self.cameras, self.camera_layout)
+        frames = combined(views, self.cameras, self.camera_layout)
         instruction = loaded[0].get("language_instruction") if loaded else None
         if isinstance(instruction, bytes):
             instruction = instruction.decode()
