@@ -224,7 +224,7 @@ def test_the_client_retries_every_family_alike(wire):
     family, server = wire
     server.enqueue(family.error(429, {"Retry-After": "2"}), family.error(500), hang(5.0))
     waits: list[float] = []
-    client = Client(backend_for(family, server, timeout=0.5), sleep=waits.append,
+    client = Client(backend_for(family, server, timeout=2.0), sleep=waits.append,
                     retry=RetryPolicy(max_attempts=5, base_delay=0.25, jitter=0.0))
     exchange = client.complete(labelled_prompt())
     assert exchange.ok

@@ -20,6 +20,8 @@ from gvl.types import Attempt, Backend, Prediction, Trajectory
 # Better answers first: a complete answer beats a partial one, a partial one beats a
 # refusal (which at least is an answer), and anything beats a transport failure.
 STATUS_RANK = {"ok": 4, "partial": 3, "refused": 2, "unparseable": 1, "error": 0}
+# What reading an episode may raise: a bad episode becomes an error row, never a stopped batch.
+UNREADABLE = (InputError, OSError, ValueError)
 
 
 def as_client(backend: Backend | Client, cache: ResponseCache | bool = True, retry: RetryPolicy | None = None) -> Client:

@@ -21,8 +21,7 @@ import numpy as np
 
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
-from gvl.errors import InputError
-from gvl.estimators.base import STATUS_RANK, VLMEstimator, add_costs, require_at_least
+from gvl.estimators.base import STATUS_RANK, UNREADABLE, VLMEstimator, add_costs, require_at_least
 from gvl.method.parse import parse_answer, to_time_order
 from gvl.method.prompt import Frame, ShownFrames, build_prompt, default_progress, labels, permutation
 from gvl.method.sampling import sample_indices
@@ -102,8 +101,8 @@ class GVL(VLMEstimator):
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
         try:
             query = self._query(trajectory, examples)
-        except InputError as exc:
-            return self._failed(trajectory, str(exc))
+        except UNREADABLE as exc:
+            return self._failed(trajectory, f"{type(exc).__name__}: {exc}")
         answers = [self._ask(query, m) for m in range(self.permutations)]
         return self._combine(query, answers)
 

@@ -18,8 +18,7 @@ from typing import Literal, Sequence
 
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
-from gvl.errors import InputError
-from gvl.estimators.base import STATUS_RANK, VLMEstimator, add_costs, require_at_least
+from gvl.estimators.base import STATUS_RANK, UNREADABLE, VLMEstimator, add_costs, require_at_least
 from gvl.method.parse import parse_answer, to_time_order
 from gvl.method.prompt import ShownFrames, build_prompt
 from gvl.method.voc import voc
@@ -100,7 +99,7 @@ class SingleFrame(VLMEstimator):
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
         try:
             indices, prompts = self._query(trajectory)
-        except (InputError, OSError, ValueError) as exc:  # one bad episode never stops a batch
+        except UNREADABLE as exc:  # one bad episode never stops a batch
             return self._failed(trajectory, f"{type(exc).__name__}: {exc}", num_frames_total=len(trajectory))
         values, descriptions, attempts, costs, texts, statuses = [], [], [], [], [], []
         clipped = False

@@ -25,7 +25,7 @@ from typing import Literal, Sequence
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
 from gvl.errors import InputError
-from gvl.estimators.base import VLMEstimator, add_costs, require_at_least
+from gvl.estimators.base import UNREADABLE, VLMEstimator, add_costs, require_at_least
 from gvl.method.parse import REFUSAL  # one definition of "the model declined" for every parser
 from gvl.types import Attempt, Backend, ImagePart, Part, Prediction, Prompt, TextPart, TokenLogprob, Trajectory, Usage
 
@@ -191,7 +191,7 @@ class SuccessVQA(VLMEstimator):
     def predict(self, trajectory: Trajectory, examples: Sequence[Trajectory] = ()) -> Prediction:
         try:
             indices, prompt = self._query(trajectory)
-        except (InputError, OSError, ValueError) as exc:  # one bad episode never stops a batch
+        except UNREADABLE as exc:  # one bad episode never stops a batch
             return self._failed(trajectory, f"{type(exc).__name__}: {exc}", num_frames_total=len(trajectory))
         attempts: list[Attempt] = []
         costs: list[float | None] = []

@@ -32,7 +32,7 @@ import numpy as np
 from gvl.cache import ResponseCache
 from gvl.client import Client, RetryPolicy
 from gvl.errors import BackendError, InputError
-from gvl.estimators.base import VLMEstimator, add_costs, require_at_least
+from gvl.estimators.base import UNREADABLE, VLMEstimator, add_costs, require_at_least
 from gvl.method.sampling import sample_indices
 from gvl.method.voc import voc
 from gvl.pricing import PriceTable
@@ -196,8 +196,8 @@ class TOPReward(VLMEstimator):
         """Scores every prefix; `examples` are not used (TOPReward is zero-shot)."""
         try:
             indices, images = self._sample(trajectory)
-        except InputError as exc:
-            return self._failed(trajectory, str(exc))
+        except UNREADABLE as exc:  # one bad episode never stops a batch
+            return self._failed(trajectory, f"{type(exc).__name__}: {exc}")
         ends = prefix_ends(len(images), self.num_prefixes)
         logprobs: list[float] = []
         attempts: list[Attempt] = []
