@@ -38,6 +38,10 @@ def add_estimator_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--answer-attempts", type=int, default=3,
                        help="asks per query when an answer misses frames, refuses or cannot be read")
     group.add_argument("--no-cache", action="store_true", help="neither read nor write the response cache")
+    group.add_argument("--encoder", default="efficientnet-lite0",
+                       help="embedding estimator: efficientnet-lite0 (offline), hf:PATH or open_clip:ARCH/CHECKPOINT")
+    group.add_argument("--goal-mode", choices=("auto", "image", "text", "last-frame"), default="auto",
+                       help="embedding estimator: what the frames are compared with")
     group.add_argument("--prices", help="a JSON price table overriding the packaged one (also $GVL_PRICES)")
     add_local_model_arguments(group)
 
@@ -89,7 +93,7 @@ def build_estimator(args: argparse.Namespace, limiter: Any = None) -> Estimator:
     from gvl.estimators import make_estimator
 
     if args.estimator in _OFFLINE:
-        return make_estimator(args.estimator, num_frames=args.num_frames)
+        return make_estimator(args.estimator, num_frames=args.num_frames, encoder=args.encoder, goal=args.goal_mode)
     client = build_client(args, limiter)
     if args.estimator in _GVL_FAMILY:
         return make_estimator(
