@@ -29,30 +29,60 @@ def _tfds():
     return tfds
 
 
+def _version_key(folder: Path) -> tuple:
+    """Version folders compare as numbers (10.0.0 is newer than 9.0.0), others after none."""
+    parts = folder.name.split(".")
+    return tuple(int(p) for p in parts) if all(p.isdigit() for p in parts) else (-1, folder.name)
+
+
 def builder_folder(path: Path) -> Path:
     """The folder holding dataset_info.json: `path` itself or its newest version subfolder."""
     if (path / "dataset_info.json").is_file():
         return path
-    versions = sorted(p.parent for p in path.glob("*/dataset_info.json"))
+    versions = sorted((p.parent for p in path.glob("*/dataset_info.json")), key=_version_key)
     if not versions:
         raise InputError(f"{path}: not a TFDS builder folder (no dataset_info.json)")
     return versions[-1]
 
 
+def _image_features(observation) -> list[str]:
+    """Observation keys that are 8-bit pictures, sorted; depth maps and state vectors are not cameras.
+
+    Sorted because TFDS restores features.json through a protobuf map, whose order can
+    change between runs, and the first camera is the default one.
+    """
+    tfds = _tfds()
+    return sorted(k for k, f in observation.items()
+                  if isinstance(f, tfds.features.Image) and np.dtype(f.np_dtype) == np.uint8)
+
+
 class _EpisodeSteps:
     """Loads one episode's steps on first use, then serves frames from memory."""
 
-    def __init__(self, builder, split: str, index: int):
-        self.builder, self.split, self.index = builder, split, index
+    def __init__(self, builder, folder: Path, split: str, index: int):
+        self.builder, self.folder, self.split, self.index = builder, folder, split, index
         self.steps: list[dict] | None = None
 
     def load(self) -> list[dict]:
         if self.steps is None:
             tfds = _tfds()
-            dataset = self.builder.as_dataset(split=f"{self.split}[{self.index}:{self.index + 1}]")
-            episode = next(iter(tfds.as_numpy(dataset)))
-            self.steps = list(episode["steps"])
+            import tensorflow as tf
+
+            where = f"{self.split}[{self.index}:{self.index + 1}]"
+            try:
+                episodes = list(tfds.as_numpy(self.builder.as_dataset(split=where)))
+                steps = [list(e["steps"]) for e in episodes]
+            except (tf.errors.OpError, ValueError) as exc:  # corrupt or missing shards, a bad slice
+                raise InputError(f"{self.folder}: cannot read episode {where}: {exc}") from exc
+            if len(steps) != 1:
+                raise InputError(f"{self.folder}: episode {where} not found")
+            self.steps = steps[0]
         return self.steps
+
+
+def _rgb(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image, dtype=np.uint8)
+    return np.repeat(image, 3, axis=-1) if image.shape[-1] == 1 else image[..., :3].copy()
 
 
 class RLDSFrames:
@@ -65,7 +95,7 @@ class RLDSFrames:
     def read(self, indices: Sequence[int]) -> list[np.ndarray]:
         checked = checked_indices(indices, self.length, f"RLDS episode {self.steps.index} camera {self.camera}")
         steps = self.steps.load()
-        return [np.asarray(steps[i]["observation"][self.camera], dtype=np.uint8)[..., :3].copy() for i in checked]
+        return [_rgb(steps[i]["observation"][self.camera]) for i in checked]
 
 
 class RLDSDataset(EpisodeDataset):
@@ -75,18 +105,26 @@ class RLDSDataset(EpisodeDataset):
         self.path = builder_folder(Path(path))
         self.source, self.name = str(path), Path(path).name
         self.split, self.task_override, self.camera_layout = split, task, camera_layout
-        self.builder = tfds.builder_from_directory(str(self.path))
-        observation = self.builder.info.features["steps"]["observation"]
-        images = [k for k, f in observation.items() if len(getattr(f, "shape", ())) == 3]
+        try:
+            self.builder = tfds.builder_from_directory(str(self.path))
+            features = self.builder.info.features
+        except Exception as exc:  # TFDS raises many kinds for a damaged dataset_info/features.json
+            raise InputError(f"{self.path}: not a readable TFDS builder folder: {exc}") from exc
+        if features is None or "steps" not in features or "observation" not in features["steps"]:
+            raise InputError(f"{self.path}: not an RLDS dataset (no steps/observation features)")
+        images = _image_features(features["steps"]["observation"])
         if not images:
             raise InputError(f"{self.path}: no image observations in the steps")
         self.cameras = choose_cameras(cameras, images, self.path, "image observations")
-        total = self.builder.info.splits[split].num_examples
+        splits = self.builder.info.splits
+        if split not in splits:
+            raise InputError(f"{self.path}: no split {split!r}; splits are {sorted(splits.keys())}")
+        total = splits[split].num_examples
         super().__init__(range(total), episodes, {"source": self.source, "episodes": episodes,
                                                   "cameras": self.cameras, "camera_layout": camera_layout, "task": task})
 
     def episode(self, index: int) -> Trajectory:
-        steps = _EpisodeSteps(self.builder, self.split, index)
+        steps = _EpisodeSteps(self.builder, self.path, self.split, index)
         loaded = steps.load()  # RLDS has no per-episode length index: the steps say how long it is
         views = [RLDSFrames(steps, c, len(loaded)) for c in self.cameras]
         frames = combined(views, self.cameras, self.camera_layout)
