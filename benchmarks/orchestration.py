@@ -7,15 +7,22 @@ second. The ideal wall time is N x latency / concurrency; the printed ratio is t
 measured wall time over it (target <= 1.15). A warm-up run of 2 episodes (imports,
 connection pool) is excluded, as is writing the dataset.
 
+Two references from the same run say where the rest goes: the wave floor (with equal
+latencies N requests need ceil(N / concurrency) rounds, whatever the client), and a bare
+client — the same N requests, built beforehand, POSTed by an httpx thread pool at the same
+concurrency: the best any client can do against this server on this machine.
+
     .venv/bin/python benchmarks/orchestration.py [--episodes 200] [--latency 0.5] [--concurrency 32]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -71,12 +78,38 @@ def main() -> None:
             wall = time.perf_counter() - start
             assert code == 0
             loop = json.loads((tmp / "run" / "summary.json").read_text())["wall_seconds"]
+            bare = bare_client_wall(manifest, base_url, args)
     finally:
         server.stop()
     ideal = args.episodes * args.latency / args.concurrency
+    floor = math.ceil(args.episodes / args.concurrency) * args.latency
     print(f"orchestration: {args.episodes} episodes, latency {args.latency} s, concurrency {args.concurrency}: "
           f"wall {wall:.2f} s (scoring loop {loop:.2f} s, the rest opening the dataset and writing the outputs), "
-          f"ideal {ideal:.2f} s, ratio {wall / ideal:.3f} (target <= 1.15)")
+          f"ideal {ideal:.2f} s, ratio {wall / ideal:.3f} (target <= 1.15); wave floor {floor:.2f} s "
+          f"(ratio {floor / ideal:.3f}); bare httpx client {bare:.2f} s (ratio {bare / ideal:.3f}); "
+          f"gvl score / bare client {wall / bare:.3f}")
+
+
+def bare_client_wall(manifest: Path, base_url: str, args: argparse.Namespace) -> float:
+    """Wall time of the same requests, prepared in advance, sent by a plain thread pool."""
+    import httpx
+
+    from gvl.backends.openai import OpenAIBackend
+    from gvl.estimators.gvl import GVL
+    from gvl.sources.datasets import open_dataset
+
+    backend = OpenAIBackend("replay-gemini", base_url=base_url, api_key="unused")
+    gvl = GVL(backend, num_frames=args.frames, image_size=args.image_size, cache=False)
+    bodies = [backend.request(gvl.prompts(episode)[0]) for episode in open_dataset(manifest)]
+    with httpx.Client(base_url=base_url, limits=httpx.Limits(max_connections=args.concurrency)) as client:
+        def post(body: dict) -> None:
+            client.post("/chat/completions", json=body, timeout=60).raise_for_status()
+
+        post(bodies[0])  # warm the connection pool, as gvl's warm-up run does
+        start = time.perf_counter()
+        with ThreadPoolExecutor(args.concurrency) as pool:
+            list(pool.map(post, bodies))
+        return time.perf_counter() - start
 
 
 if __name__ == "__main__":
