@@ -41,7 +41,10 @@ def _episode(index: int, length: int) -> dict:
         observation = {c: np.full((8, 8, 3), _pixel(index, t, c), np.uint8) for c in CAMERAS}
         observation["depth"] = np.zeros((8, 8, 1), np.uint16)  # not a camera: 16-bit
         observation["state"] = np.full(2, t, np.float32)
-        steps.append({"observation": observation, "language_instruction": f"task {index}",
+        # RT-1 (fractal) keeps its instruction in the observation; the last episode has only that one
+        observation["natural_language_instruction"] = f"nested task {index}"
+        top = "" if index == len(LENGTHS) - 1 else f"task {index}"
+        steps.append({"observation": observation, "language_instruction": top,
                       "is_first": t == 0, "is_last": t == length - 1})
     return {"steps": steps}
 
@@ -57,6 +60,7 @@ def rlds_folder(tmp_path_factory):
             **{c: image for c in CAMERAS},
             "depth": tfds.features.Image(shape=(8, 8, 1), dtype=np.uint16),
             "state": tfds.features.Tensor(shape=(2,), dtype=np.float32),
+            "natural_language_instruction": tfds.features.Text(),
         }),
         "language_instruction": tfds.features.Text(),
         "is_first": np.bool_, "is_last": np.bool_,
@@ -75,7 +79,7 @@ def test_episodes_keep_their_boundaries_tasks_and_frame_order(rlds_folder):
     assert len(dataset) == len(LENGTHS)
     for index, trajectory in enumerate(dataset):
         assert len(trajectory) == LENGTHS[index]
-        assert trajectory.task == f"task {index}"
+        assert trajectory.task == (f"task {index}" if index < len(LENGTHS) - 1 else f"nested task {index}")
         assert trajectory.id.endswith(f"episode_{index:06d}")
         frames = trajectory.frames.read(list(range(LENGTHS[index]))[::-1])  # order asked is kept
         assert all(f.shape == (8, 8, 3) and f.dtype == np.uint8 for f in frames)

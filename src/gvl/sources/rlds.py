@@ -1,7 +1,8 @@
 """Episodes of an RLDS/TFDS builder folder (Open X-Embodiment), behind the optional `rlds` extra.
 
 An RLDS episode is a record whose `steps` hold `observation/<camera>` images and,
-per step, `language_instruction`. `tensorflow_datasets` reads the builder folder
+per step, `language_instruction` (RT-1/fractal: `observation/natural_language_instruction`).
+`tensorflow_datasets` reads the builder folder
 (`dataset_info.json`, `features.json`, tfrecord shards); it needs TensorFlow, which is
 large, so it is imported only here and only when such a folder is opened.
 Episode i is read with the split slice `train[i:i+1]`, when first asked for frames.
@@ -128,10 +129,18 @@ class RLDSDataset(EpisodeDataset):
         loaded = steps.load()  # RLDS has no per-episode length index: the steps say how long it is
         views = [RLDSFrames(steps, c, len(loaded)) for c in self.cameras]
         frames = combined(views, self.cameras, self.camera_layout)
-        instruction = loaded[0].get("language_instruction") if loaded else None
-        if isinstance(instruction, bytes):
-            instruction = instruction.decode()
+        instruction = _instruction(loaded[0]) if loaded else None
         return Trajectory(id=f"{self.name}/episode_{index:06d}", frames=frames,
                           task=self.task_override or instruction or None,
                           metadata={"episode_index": index, "dataset": self.name, "source": self.source,
                                     "cameras": list(self.cameras)})
+
+
+def _instruction(step: dict) -> str | None:
+    """The step's task text: OXE's top-level `language_instruction`, or the one RT-1
+    (fractal) and its relatives keep in the observation."""
+    for value in (step.get("language_instruction"), step.get("observation", {}).get("natural_language_instruction")):
+        text = value.decode() if isinstance(value, bytes) else value
+        if text:
+            return str(text)
+    return None
