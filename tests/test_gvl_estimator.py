@@ -210,3 +210,22 @@ def test_several_cameras_in_sequence_share_one_frame_label(openai_server, tmp_pa
     assert len(openai_server.requests[0].images) == 2 * (1 + 10)  # anchor and every frame: both views
     assert kinds.endswith("TII" * 10)  # "Frame i:" text, then the two views together
     assert prediction.status == "ok"
+
+
+def test_constructor_examples_are_read_once_and_shown_before_every_query(openai_server, tmp_path):
+    from gvl.sources.array import ArrayFrames
+
+    class Counting(ArrayFrames):
+        reads = 0
+
+        def read(self, indices):
+            Counting.reads += 1
+            return super().read(indices)
+
+    openai_server.handler = truthful
+    demo = Trajectory("demo", Counting(episode(12)), task="a demonstration")
+    gvl = GVL(client_for(openai_server, tmp_path), num_frames=30, examples=[demo])
+    for seed_episode in (trajectory(), load_trajectory(episode()[::-1].copy(), task="undo", id="back")):
+        gvl.predict(seed_episode)
+    assert Counting.reads == 1
+    assert all("a demonstration" in "".join(r.texts) and len(r.images) == 1 + 12 + 30 for r in openai_server.requests)

@@ -100,13 +100,7 @@ def build_tiny_llava(folder: Path, seed: int = 0) -> Path:
         image_token_index=tokenizer.convert_tokens_to_ids("<image>"),
         vision_feature_layer=-1, vision_feature_select_strategy="default",
     )
-    model = LlavaForConditionalGeneration(config).eval()
-    model.generation_config.pad_token_id = tokenizer.pad_token_id
-    model.generation_config.eos_token_id = tokenizer.eos_token_id
-    folder.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(folder)
-    processor.save_pretrained(folder)
-    return folder
+    return _save(LlavaForConditionalGeneration(config), processor, tokenizer, folder)
 
 
 def build_tiny_qwen2_5_vl(folder: Path, seed: int = 0) -> Path:
@@ -143,9 +137,14 @@ def build_tiny_qwen2_5_vl(folder: Path, seed: int = 0) -> Path:
         image_token_id=ids("<|image_pad|>"), video_token_id=ids("<|video_pad|>"),
         vision_start_token_id=ids("<|vision_start|>"), vision_end_token_id=ids("<|vision_end|>"),
     )
-    model = Qwen2_5_VLForConditionalGeneration(config).eval()
-    model.generation_config.pad_token_id = ids("<|endoftext|>")
-    model.generation_config.eos_token_id = ids("<|im_end|>")
+    return _save(Qwen2_5_VLForConditionalGeneration(config), processor, tokenizer, folder)
+
+
+def _save(model, processor, tokenizer, folder: Path) -> Path:
+    """Generation stops at the tokenizer's end token and pads with its pad token, as a real checkpoint's would."""
+    model.eval()
+    model.generation_config.pad_token_id = tokenizer.pad_token_id
+    model.generation_config.eos_token_id = tokenizer.eos_token_id
     folder.mkdir(parents=True, exist_ok=True)
     model.save_pretrained(folder)
     processor.save_pretrained(folder)

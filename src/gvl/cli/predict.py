@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -35,29 +34,16 @@ def split_example(spec: str) -> tuple[str, str | None]:
     raise InputError(f"--example {spec!r}: no file or folder named by its SOURCE part (expected SOURCE:TASK)")
 
 
-def prediction_json(prediction, source: str) -> dict:
-    """The prediction as plain JSON: values 0-1 in time order, null where the model gave none."""
+def prediction_json(trajectory, prediction, source: str) -> dict:
+    """The prediction as plain JSON: the run directory's episode row (values 0-1 in time
+    order, null where the model gave none), plus what one look at one video wants."""
+    from gvl.runs.store import episode_row
+
     return {
+        **episode_row(trajectory, prediction),
         "source": source,
-        "task": prediction.task,
-        "model": prediction.model,
-        "estimator": prediction.estimator,
-        "status": prediction.status,
-        "voc": prediction.voc,
-        "coverage": prediction.coverage,
-        "frame_indices": list(prediction.frame_indices),
-        "values": [None if math.isnan(v) else v for v in prediction.values],
-        "uncertainty": list(prediction.uncertainty) if prediction.uncertainty is not None else None,
-        "voc_samples": list(prediction.voc_samples),
-        "descriptions": list(prediction.descriptions),
-        "num_frames_total": prediction.num_frames_total,
-        "attempts": [
-            {"number": a.number, "outcome": a.outcome, "detail": a.detail, "cached": a.cached,
-             "seconds": round(a.seconds, 3), "input_tokens": a.usage.input_tokens, "output_tokens": a.usage.output_tokens}
-            for a in prediction.attempts
-        ],
         "usage": {"input_tokens": prediction.usage.input_tokens, "output_tokens": prediction.usage.output_tokens},
-        "cost": prediction.cost,
+        "voc_samples": list(prediction.voc_samples),
         "flags": list(prediction.flags),
         "raw": prediction.raw,
     }
@@ -77,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     prediction = estimator.predict(trajectory, examples=examples)
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(json.dumps(prediction_json(prediction, str(args.source)), indent=2))
+        args.output.write_text(json.dumps(prediction_json(trajectory, prediction, str(args.source)), indent=2))
     if args.plot:
         from gvl.plots import plot_values
 

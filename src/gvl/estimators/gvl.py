@@ -61,8 +61,8 @@ class GVL(VLMEstimator):
     """Zero-shot (or in-context) value estimates for one trajectory per `predict` call.
 
     `backend` is a `Backend` (wrapped in a `Client` with the default response cache) or
-    a ready `Client`. `examples` given here are shown before every query; `predict`'s own
-    examples are added to them.
+    a ready `Client`. `examples` given here are shown before every query (sampled and
+    encoded once, here, not per trajectory); `predict`'s own examples are added to them.
     """
 
     name = "gvl"
@@ -93,8 +93,9 @@ class GVL(VLMEstimator):
         self.template = template
         self.answer_attempts = answer_attempts
         self.permutations = permutations
-        self.examples = tuple(examples)
         self.example_frames = example_frames or num_frames
+        self.examples = tuple(examples)
+        self._shown_examples = tuple(self._example(ex, k) for k, ex in enumerate(self.examples))
 
     # ------------------------------------------------------------------ public verbs
 
@@ -128,7 +129,8 @@ class GVL(VLMEstimator):
             goal = last if isinstance(last, bytes) else last[0]
         else:
             goal = None
-        shown = tuple(self._example(ex, k) for k, ex in enumerate((*self.examples, *examples)))
+        first = len(self._shown_examples)
+        shown = (*self._shown_examples, *(self._example(ex, first + k) for k, ex in enumerate(examples)))
         return _Query(trajectory, indices, images, goal, shown)
 
     def _example(self, example: Trajectory, k: int) -> ShownFrames:
@@ -166,9 +168,9 @@ class GVL(VLMEstimator):
             # Without shuffling a re-ask repeats the prompt: only a fresh sample can differ.
             exchange = self.client.complete(self._prompt(query, order), use_cache=self.shuffle or attempt == 0)
             costs.append(exchange.cost)
-            numbered = [replace(a, number=len(attempts) + i + 1) for i, a in enumerate(exchange.attempts)]
+            tries = list(exchange.attempts)  # numbered across the whole prediction in _combine
             if exchange.completion is None:
-                attempts.extend(numbered)
+                attempts.extend(tries)
                 reason = str(exchange.error) if exchange.error else None
                 best = best or _Answer("error", (math.nan,) * n, (None,) * n, (), None, reason, False)
                 break
@@ -176,8 +178,8 @@ class GVL(VLMEstimator):
             status = parsed.status
             if status == "unparseable" and exchange.completion.finish_reason == "content_filter":
                 status = "refused"  # a provider's safety filter answered with nothing: that is a refusal
-            numbered[-1] = replace(numbered[-1], outcome=status)
-            attempts.extend(numbered)
+            tries[-1] = replace(tries[-1], outcome=status)
+            attempts.extend(tries)
             values, descriptions = to_time_order(parsed, order)
             candidate = _Answer(status, tuple(values), tuple(descriptions), (), None,
                                 exchange.completion.text, bool(parsed.clipped))

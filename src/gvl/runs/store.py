@@ -43,7 +43,8 @@ SYNC_SECONDS = 1.0  # longest a journaled row waits for fsync (a machine crash, 
 SIGNAL = "gvl_progress"
 
 _ATTEMPT = pa.struct([("number", pa.int64()), ("outcome", pa.string()), ("detail", pa.string()),
-                      ("cached", pa.bool_()), ("seconds", pa.float64())])
+                      ("cached", pa.bool_()), ("seconds", pa.float64()),
+                      ("input_tokens", pa.int64()), ("output_tokens", pa.int64())])
 EPISODE_SCHEMA = pa.schema([
     ("episode_index", pa.int64()), ("episode_id", pa.string()), ("dataset", pa.string()), ("source", pa.string()),
     ("task", pa.string()), ("status", pa.string()), ("voc", pa.float64()), ("success_probability", pa.float64()),
@@ -103,7 +104,8 @@ def episode_row(trajectory: Trajectory, prediction: Prediction, seconds: float |
         "coverage": prediction.coverage,
         "num_attempts": len(prediction.attempts),
         "attempts": [{"number": a.number, "outcome": a.outcome, "detail": a.detail, "cached": a.cached,
-                      "seconds": round(a.seconds, 4)} for a in prediction.attempts],
+                      "seconds": round(a.seconds, 4), "input_tokens": a.usage.input_tokens,
+                      "output_tokens": a.usage.output_tokens} for a in prediction.attempts],
         "input_tokens": prediction.usage.input_tokens,
         "output_tokens": prediction.usage.output_tokens,
         "cost": _finite(prediction.cost),
