@@ -37,14 +37,16 @@ class Episode:
     descriptions: Sequence[str] = ()  # what the model said of each sampled frame
 
 
-def write_run(root: Path, episodes: Sequence[Episode], config: dict | None = None) -> Path:
+def write_run(root: Path, episodes: Sequence[Episode], config: dict | None = None, dataset: Any = None) -> Path:
+    """A finished run; its score goes where `gvl score` puts it for `dataset` (a local LeRobot
+    dataset's own scores/, else the run directory)."""
     store = RunStore(root, config or {"source": "test", "estimator": "gvl", "model": "test-model"})
     for index, e in enumerate(episodes):
         frames = np.zeros((e.num_frames, 8, 8, 3), dtype=np.uint8)
         meta = {"episode_index": index, "dataset": e.dataset, "success": e.success, "source": e.source, **e.metadata}
         trajectory = Trajectory(e.id or f"episode_{index}", ArrayFrames(frames), task=e.task, metadata=meta)
         store.append(EpisodeRow.from_prediction(trajectory, _prediction(trajectory, e)))
-    store.finalize(score=target_for(None, root, {"producer": "test"}))
+    store.finalize(score=target_for(dataset, root, {"producer": "test"}))
     store.close()
     return root
 

@@ -56,7 +56,7 @@ def _ints(text: str) -> tuple[int, ...]:
 
 def add_experiment_arguments(sub) -> None:
     from gvl.sim.imitation.bc import TrainSettings
-    from gvl.sim.imitation.experiment import ExperimentConfig
+    from gvl.sim.imitation.experiment import POLICIES, ExperimentConfig
 
     defaults, train = ExperimentConfig(), TrainSettings()
     exp = sub.add_parser(
@@ -81,6 +81,9 @@ def add_experiment_arguments(sub) -> None:
                      help=f"VOC thresholds (default: {','.join(f'{t:g}' for t in defaults.thresholds)})")
     exp.add_argument("--seeds", type=_ints, default=defaults.seeds, metavar="S,...",
                      help=f"training seeds (default: {','.join(map(str, defaults.seeds))})")
+    exp.add_argument("--policy", choices=POLICIES, default=defaults.policy,
+                     help="policy to train: gvl's MLP on state, or LeRobot's own ACT / Diffusion Policy on state "
+                          "(needs LeRobot >= 0.7 on Python >= 3.12) (default: mlp)")
     exp.add_argument("--steps", type=int, default=train.steps, help=f"training steps per policy (default: {train.steps})")
     exp.add_argument("--batch-size", type=int, default=train.batch_size, help=f"frames per training step (default: {train.batch_size})")
     exp.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes,
@@ -143,7 +146,7 @@ def run_experiment_command(args: argparse.Namespace) -> int:
 
     require_sim()
     config = ExperimentConfig(thresholds=args.thresholds, seeds=args.seeds, eval_episodes=args.eval_episodes,
-                              horizon=args.horizon, awr_tau=args.awr_tau,
+                              horizon=args.horizon, awr_tau=args.awr_tau, policy=args.policy,
                               train=dataclasses.replace(TrainSettings(), steps=args.steps, batch_size=args.batch_size))
     config.validate()
     console = Console(stderr=True)
@@ -200,5 +203,7 @@ def print_experiment(result, console) -> None:
                       "-" if rate is None else f"[{r['ci_low']:.1%}, {r['ci_high']:.1%}]",
                       str(r.get("rollouts", 0)))
     console.print(table)
+    for note in result.notes:
+        console.print(f"note: {note}")
     console.print(f"tables: {result.root / 'summary.csv'}, {result.root / 'results.csv'}; "
                   f"figure: {result.figure}; {result.seconds:.0f} s")

@@ -132,10 +132,12 @@ def _feature_spec(name: str, values: np.ndarray) -> dict:
 
 
 def _feature_column(values: np.ndarray) -> pa.Array:
+    """One Parquet column; a feature of shape (1,) is a scalar column, as LeRobot reads it
+    (`get_hf_features_from_features`: shape (1,) -> `Value`), not a list of one."""
     if values.dtype == np.bool_:
         return pa.array(values.reshape(len(values)))
-    if values.ndim == 1:
-        return pa.array(values.astype(np.int64 if values.dtype.kind in "iu" else np.float32))
+    if values.ndim == 1 or values.shape[1:] == (1,):
+        return pa.array(values.reshape(len(values)).astype(np.int64 if values.dtype.kind in "iu" else np.float32))
     flat = values.reshape(len(values), -1).astype(np.float32)
     return pa.array(list(flat), type=pa.list_(pa.float32()))
 

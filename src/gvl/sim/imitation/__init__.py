@@ -9,6 +9,8 @@ knows which episodes succeeded and can judge the trained policies:
 - `selections`: all data, oracle-filtered, VOC-filtered, AWR-weighted, as frame weights;
 - `sampler`: minibatches drawn with probability proportional to those weights;
 - `bc`: a small behaviour-cloning policy (an MLP on state inputs) trained on a selection;
+- `lerobot_policy`: LeRobot 0.7's own ACT / Diffusion Policy trained the same way (`--policy`);
+- `rabc`: LeRobot's RA-BC weights of the run's score, as one more selection;
 - `evaluate`: policies rolled out in Meta-World, success from the simulator;
 - `experiment`: the resumable grid of (selection, seed) jobs and its results table.
 """

@@ -4,7 +4,8 @@ Each evaluation episode is a fresh scene, drawn from a seed that no generated ep
 uses (`episode_seed(..., kind="evaluation", ...)`); every policy of an experiment meets
 the same scenes, so differences between selections are not differences in luck. An
 episode succeeds when the simulator's `info["success"]` is set at any step within the
-horizon (Meta-World's own success flag; the episode ends there).
+horizon (Meta-World's own success flag; the episode ends there). A policy with a `reset`
+method (LeRobot's, with its action queue) is reset before every episode.
 """
 from __future__ import annotations
 
@@ -41,9 +42,12 @@ def evaluate(policy: Callable[[np.ndarray], np.ndarray], tasks: Sequence[str], a
         env = make_env(task)
         one_hot = task_one_hot(tuple(all_tasks), task.name)
         successes = steps = 0
+        reset = getattr(policy, "reset", None)
         try:
             for scene_seed in evaluation_seeds(seed, task.name, episodes):
                 obs = reset_scene(env, scene_seed)
+                if reset is not None:
+                    reset()
                 for _ in range(horizon):
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")

@@ -43,6 +43,8 @@ RESULTS = "results.csv"
 SUMMARY_TABLE = "summary.csv"
 FIGURE = "success_vs_threshold.png"
 LEROBOT_SCRIPT = "lerobot_train.sh"
+MLP = "mlp"
+POLICIES = (MLP, "act", "diffusion")  # gvl's MLP, or LeRobot's own ACT / Diffusion Policy (lerobot_policy.py)
 
 
 @dataclass(frozen=True)
@@ -56,11 +58,20 @@ class ExperimentConfig:
     horizon: int | None = None  # control steps per evaluation episode; default: the generation's
     awr_tau: float = 100.0  # per-frame progress gains at 80 frames/s are ~0.01: tau 100 gives weights ~e^1
     awr_clip: tuple[float, float] = (0.0, 20.0)
+    rabc_chunk: int = 20  # RA-BC's progress horizon in frames (LeRobot takes the policy's chunk: ACT's here)
+    rabc_kappa: float = 0.01  # LeRobot's default
     eval_seed: int = 0
+    policy: str = MLP
 
     def validate(self) -> None:
         if not self.seeds or self.eval_episodes < 1 or self.train.steps < 1 or self.awr_clip[0] > self.awr_clip[1]:
             raise InputError("need at least one seed, one evaluation episode, one training step and clip lo <= hi")
+        if self.policy not in POLICIES:
+            raise InputError(f"unknown policy {self.policy!r}; known: {', '.join(POLICIES)}")
+        if self.policy != MLP:  # before any scoring: a missing LeRobot should not cost a scored run first
+            from gvl.sim.imitation.lerobot_policy import require_lerobot
+
+            require_lerobot(self.policy)
 
     def to_json(self) -> dict[str, Any]:
         return json.loads(json.dumps(asdict(self)))
@@ -83,6 +94,7 @@ class ExperimentResult:
     summary: list[dict[str, Any]]
     figure: Path | None
     seconds: float
+    notes: list[str] = field(default_factory=list)  # e.g. a selection left out, and why
 
 
 def frame_progress(run_dir: Path) -> dict[tuple[int, int], float]:
@@ -96,11 +108,15 @@ def frame_progress(run_dir: Path) -> dict[tuple[int, int], float]:
                                                           table[PROGRESS].to_numpy(zero_copy_only=False))}
 
 
-def build_selections(transitions: Transitions, manifest: Sequence[dict], run_dir: Path | None,
-                     config: ExperimentConfig) -> list[sel.Selection]:
-    """All data and the oracle always; with a scored run, VOC filtering at each threshold and AWR."""
+def build_selections(dataset: Path, transitions: Transitions, manifest: Sequence[dict], run_dir: Path | None,
+                     config: ExperimentConfig) -> tuple[list[sel.Selection], list[str]]:
+    """All data and the oracle always; with a scored run, VOC filtering at each threshold, AWR and
+    (with LeRobot >= 0.7) RA-BC. Returns the selections and notes on any left out."""
+    from gvl.apps.weights import run_score_path
+    from gvl.sim.imitation.rabc import rabc, rabc_unavailable
+
     episodes = transitions.episode_index
-    chosen = [sel.all_data(episodes), sel.oracle(episodes, manifest)]
+    chosen, notes = [sel.all_data(episodes), sel.oracle(episodes, manifest)], []
     if run_dir is not None:
         from gvl.apps.rundir import load_run
 
@@ -108,7 +124,12 @@ def build_selections(transitions: Transitions, manifest: Sequence[dict], run_dir
         chosen += [sel.voc_filtered(episodes, run, t) for t in config.thresholds]
         settings = WeightSettings(tau=config.awr_tau, clip=tuple(config.awr_clip))
         chosen.append(sel.awr(episodes, transitions.frame_index, frame_progress(run_dir), settings))
-    return chosen
+        score = run_score_path(run_dir)
+        if (why := rabc_unavailable(dataset, score)) is None:
+            chosen.append(rabc(dataset, score, transitions, chunk_size=config.rabc_chunk, kappa=config.rabc_kappa))
+        else:
+            notes.append(why)
+    return chosen, notes
 
 
 def _write_json(path: Path, document: dict) -> None:
@@ -117,8 +138,20 @@ def _write_json(path: Path, document: dict) -> None:
     os.replace(tmp, path)  # atomic: a job is either finished or not
 
 
-def run_job(job: Job, transitions: Transitions, successes: dict[int, bool], tasks: Sequence[str], horizon: int,
-            config: ExperimentConfig, folder: Path) -> dict[str, Any]:
+def train_policy(config: ExperimentConfig, dataset: Path, transitions: Transitions, weights: np.ndarray,
+                 seed: int) -> tuple[Callable[[np.ndarray], np.ndarray], dict[str, float], str]:
+    """The configured policy trained on frames drawn by `weights`: (policy, losses, file it saves to)."""
+    if config.policy == MLP:
+        policy, loss = train_bc(transitions.observations, transitions.actions, weights, config.train, seed)
+        return policy, {"final_loss": loss}, "policy.pt"
+    from gvl.sim.imitation.lerobot_policy import train_lerobot_policy
+
+    policy, losses = train_lerobot_policy(config.policy, dataset, transitions, weights, config.train, seed)
+    return policy, losses, "policy"  # a LeRobot checkpoint folder
+
+
+def run_job(job: Job, dataset: Path, transitions: Transitions, successes: dict[int, bool], tasks: Sequence[str],
+            horizon: int, config: ExperimentConfig, folder: Path) -> dict[str, Any]:
     """Train, save, evaluate one policy; returns (and writes) its results row."""
     folder.mkdir(parents=True, exist_ok=True)
     s = job.selection
@@ -126,18 +159,18 @@ def run_job(job: Job, transitions: Transitions, successes: dict[int, bool], task
         row = {"status": "empty selection"}
     else:
         started = time.perf_counter()
-        policy, loss = train_bc(transitions.observations, transitions.actions, s.weights, config.train, job.seed)
+        policy, losses, saved = train_policy(config, dataset, transitions, s.weights, job.seed)
         trained = time.perf_counter()
-        policy.save(folder / "policy.pt")
+        policy.save(folder / saved)
         evaluations = evaluate(policy, tasks, tasks, episodes=config.eval_episodes, horizon=horizon,
                                seed=config.eval_seed)
         done = time.perf_counter()
         n, k = sum(e.episodes for e in evaluations), sum(e.successes for e in evaluations)
-        row = {"status": "ok", "successes": k, "eval_episodes": n, "success_rate": k / n, "final_loss": loss,
+        row = {"status": "ok", "successes": k, "eval_episodes": n, "success_rate": k / n, **losses,
                "train_seconds": round(trained - started, 2), "eval_seconds": round(done - trained, 2),
                **{f"success_rate.{e.task}": e.successes / e.episodes for e in evaluations}}
     kept_good = sum(successes.get(e, False) for e in s.episodes)
-    row = {"selection": s.name, "method": s.method, "threshold": s.threshold, "seed": job.seed,
+    row = {"selection": s.name, "method": s.method, "threshold": s.threshold, "seed": job.seed, "policy": config.policy,
            "kept_episodes": len(s.episodes), "kept_successful": kept_good,
            "kept_precision": kept_good / len(s.episodes) if s.episodes else None, **row}
     _write_json(folder / "result.json", row)
@@ -167,6 +200,8 @@ def open_experiment(root: Path, config: ExperimentConfig, dataset: Path, run_dir
     path = root / SETTINGS_FILE
     if path.is_file():
         previous = json.loads(path.read_text())
+        # A setting added since the experiment was made takes its default (what the experiment did then).
+        previous["config"] = {**ExperimentConfig().to_json(), **previous["config"]}
         if previous.get("run") is None:  # an oracle-only start: a run may be added
             previous["run"] = settings["run"]
         if previous != settings:
@@ -214,21 +249,23 @@ def write_tables(root: Path, rows: Sequence[dict[str, Any]], summary: Sequence[d
     pq.write_table(pa.Table.from_pylist(list(rows)), root / "results.parquet")
 
 
-def lerobot_train_script(dataset: Path, root: Path, chosen: Sequence[sel.Selection], seeds: Sequence[int]) -> str:
-    """The same filtered selections as `lerobot-train` ACT runs, for a machine with a GPU.
+def lerobot_train_script(dataset: Path, root: Path, chosen: Sequence[sel.Selection], seeds: Sequence[int],
+                         policy: str = "act") -> str:
+    """The same filtered selections as `lerobot-train` runs (ACT, or Diffusion Policy), for a machine with a GPU.
 
-    A filter is LeRobot's own `--dataset.episodes=[...]`; ACT sees the state inputs and the
-    camera. AWR has no such form (lerobot-train weighs frames only for policies with
-    per-sample losses), so it is left out here.
+    A filter is LeRobot's own `--dataset.episodes=[...]`; the policy sees the state inputs and the
+    camera. AWR and RA-BC have no such form (lerobot-train weighs frames only for policies with
+    per-sample losses), so they are left out here.
     """
-    lines = ["#!/bin/sh", "# ACT on each filtered selection (GPU); evaluate with lerobot-eval or gvl's rollouts.", "set -e"]
+    lines = ["#!/bin/sh", f"# {policy} on each filtered selection (GPU); evaluate with lerobot-eval or gvl's rollouts.",
+             "set -e"]
     for s in chosen:
-        if s.method == sel.AWR:
+        if s.method in (sel.AWR, sel.RABC):
             continue
         for seed in seeds:
             lines.append(
                 f"lerobot-train --dataset.repo_id=local/{dataset.name} --dataset.root={dataset.resolve()} "
-                f"--dataset.episodes='[{','.join(map(str, s.episodes))}]' --policy.type=act --policy.device=cuda "
+                f"--dataset.episodes='[{','.join(map(str, s.episodes))}]' --policy.type={policy} --policy.device=cuda "
                 f"--policy.push_to_hub=false --seed={seed} --steps=100000 --batch_size=8 "
                 f"--output_dir={(root / 'lerobot' / Job(s, seed).slug).resolve()}")
     return "\n".join(lines) + "\n"
@@ -256,8 +293,9 @@ def run_experiment(dataset: str | Path, out: str | Path, config: ExperimentConfi
     started = time.perf_counter()
     transitions = load_transitions(dataset)
     successes = {int(r["episode_index"]): bool(r["success"]) for r in manifest}
-    chosen = build_selections(transitions, manifest, run_dir, config)
-    (root / LEROBOT_SCRIPT).write_text(lerobot_train_script(dataset, root, chosen, config.seeds))
+    chosen, notes = build_selections(dataset, transitions, manifest, run_dir, config)
+    script_policy = "act" if config.policy == MLP else config.policy
+    (root / LEROBOT_SCRIPT).write_text(lerobot_train_script(dataset, root, chosen, config.seeds, script_policy))
     jobs = [Job(s, seed) for seed in config.seeds for s in chosen]  # seed-major: a first look at every selection early
     for done, job in enumerate(jobs):
         folder = root / "jobs" / job.slug
@@ -266,7 +304,7 @@ def run_experiment(dataset: str | Path, out: str | Path, config: ExperimentConfi
                 continue  # finished, or another worker is on it
             if on_job:
                 on_job(job, None, done, len(jobs))
-            row = run_job(job, transitions, successes, tasks, horizon, config, folder)
+            row = run_job(job, dataset, transitions, successes, tasks, horizon, config, folder)
             if on_job:
                 on_job(job, row, done + 1, len(jobs))
     rows = [json.loads(p.read_text()) for job in jobs if (p := root / "jobs" / job.slug / "result.json").is_file()]
@@ -278,4 +316,4 @@ def run_experiment(dataset: str | Path, out: str | Path, config: ExperimentConfi
 
         _write_json(run_dir / POLICY_EXPERIMENT, {"experiment": str(root.resolve()), "summary": summary,
                                                   "figure": str(figure.resolve())})
-    return ExperimentResult(root, rows, summary, figure, time.perf_counter() - started)
+    return ExperimentResult(root, rows, summary, figure, time.perf_counter() - started, notes)

@@ -1,7 +1,7 @@
 """The paper's "success-filtered imitation" figure: policy success rate vs VOC threshold.
 
 VOC-filtered selections are a line over the thresholds (95% intervals over seeds as
-error bars); all data, the oracle filter and AWR are horizontal references with their
+error bars); all data, the oracle filter, AWR and RA-BC are horizontal references with their
 intervals as bands, so one glance shows whether filtering by the estimator's values
 moves a policy from the all-data level towards the oracle's.
 """
@@ -13,7 +13,7 @@ from typing import Any, Sequence
 from matplotlib.figure import Figure
 
 REFERENCE_STYLE = {"all": ("tab:gray", "all data"), "oracle": ("tab:green", "oracle (simulator labels)"),
-                   "awr": ("tab:purple", "AWR")}
+                   "awr": ("tab:purple", "AWR"), "rabc": ("tab:orange", "RA-BC (LeRobot's weights)")}
 
 
 def plot_success_vs_threshold(summary: Sequence[dict[str, Any]], path: str | Path | None = None) -> Path | None:

@@ -7,7 +7,8 @@ AWR gives each frame exp(tau * (v[k+1] - v[k])), clipped (`gvl weights`' definit
 - `all`: every episode (the baseline the paper beats);
 - `oracle`: the episodes the simulator labelled successes (the ceiling for filtering);
 - `voc>t`: the episodes whose VOC (or SuccessVQA probability) is above t, as `gvl filter` keeps them;
-- `awr`: all episodes, frames weighted by the estimator's progress gains.
+- `awr`: all episodes, frames weighted by the estimator's progress gains;
+- `rabc`: all episodes, frames weighted by LeRobot's RA-BC weights of the same progress (`rabc.py`).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from gvl.apps.filter import select
 from gvl.apps.rundir import Run
 from gvl.apps.weights import WeightSettings, run_weights
 
-ALL, ORACLE, VOC, AWR = "all", "oracle", "voc", "awr"
+ALL, ORACLE, VOC, AWR, RABC = "all", "oracle", "voc", "awr", "rabc"
 
 
 @dataclass(frozen=True)

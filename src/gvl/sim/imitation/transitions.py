@@ -26,6 +26,7 @@ class Transitions:
     actions: np.ndarray  # (N, 4) float32
     episode_index: np.ndarray  # (N,) int64
     frame_index: np.ndarray  # (N,) int64
+    index: np.ndarray  # (N,) int64, the dataset's global frame index (what LeRobot's sample weights key on)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -34,7 +35,7 @@ class Transitions:
 def _matrix(table: pa.Table, name: str, source: Path) -> np.ndarray:
     if name not in table.column_names:
         raise InputError(f"{source}: no {name!r} column; generate the set with `gvl sim generate --actions`")
-    return np.asarray(table[name].to_pylist(), dtype=np.float32)
+    return np.asarray(table[name].to_pylist(), dtype=np.float32).reshape(len(table), -1)  # (1,): a scalar column
 
 
 def load_transitions(root: str | Path) -> Transitions:
@@ -46,4 +47,4 @@ def load_transitions(root: str | Path) -> Transitions:
     table = pa.concat_tables(pq.read_table(f) for f in files).sort_by("index")
     state, task_state = _matrix(table, STATE_KEY, root), _matrix(table, TASK_STATE_KEY, root)
     return Transitions(np.concatenate([state, task_state], axis=1), _matrix(table, ACTION_KEY, root),
-                       table["episode_index"].to_numpy(), table["frame_index"].to_numpy())
+                       table["episode_index"].to_numpy(), table["frame_index"].to_numpy(), table["index"].to_numpy())
