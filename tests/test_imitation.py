@@ -101,6 +101,26 @@ def test_evaluation_success_comes_from_the_simulator():
     assert idle[0].steps == 90 and solved[0].steps < 300  # a success ends the rollout
 
 
+def test_a_policy_with_a_queue_is_reset_before_every_evaluation_episode():
+    pytest.importorskip("metaworld")
+    from gvl.sim.imitation.evaluate import evaluate
+
+    class Chunked:  # like LeRobot's select_action: replays a queue until reset
+        def __init__(self):
+            self.resets, self.queue = 0, []
+
+        def reset(self):
+            self.resets += 1
+            self.queue = [np.zeros(4)] * 5
+
+        def __call__(self, obs):
+            return self.queue.pop()  # an IndexError if an episode began without a reset
+
+    policy = Chunked()
+    result = evaluate(policy, ["reach"], ["reach"], episodes=3, horizon=5, seed=0)
+    assert policy.resets == 3 and result[0].steps == 15
+
+
 @pytest.fixture(scope="module")
 def tiny_set(tmp_path_factory):
     pytest.importorskip("metaworld")

@@ -111,3 +111,28 @@ def test_the_rabc_selection_is_lerobots_rabc_weights_of_gvls_score(tiny_actions_
         np.testing.assert_allclose(rabc.weights[mine], theirs.numpy(), rtol=1e-6)
     misaimed = np.isin(transitions.episode_index, [m["episode_index"] for m in manifest if m["kind"] == "misaimed"])
     assert (rabc.weights[misaimed] == 0).mean() > 0.3 and (rabc.weights[~misaimed] > 0).mean() > 0.9
+
+    # A run whose score is in its own folder (a sim set scored with reference goals): the same weights.
+    elsewhere = write_run(tmp_path / "run-elsewhere", [Episode(shapes[m["kind"]], num_frames=m["num_frames"])
+                                                       for m in manifest])
+    assert (elsewhere / "scores" / "gvl.parquet").is_file()
+    again, notes = build_selections(tiny_actions_set, transitions, manifest, elsewhere, config)
+    np.testing.assert_allclose(next(s for s in again if s.method == "rabc").weights, rabc.weights, rtol=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_diffusion_policy_trains_on_sampled_windows_and_rolls_out(tiny_actions_set):
+    pytest.importorskip("diffusers")  # LeRobot's `diffusion` extra
+    from gvl.sim.imitation.bc import TrainSettings
+    from gvl.sim.imitation.evaluate import evaluate
+    from gvl.sim.imitation.lerobot_policy import train_lerobot_policy
+    from gvl.sim.imitation.transitions import load_transitions
+
+    transitions = load_transitions(tiny_actions_set)
+    policy, losses = train_lerobot_policy("diffusion", tiny_actions_set, transitions, np.ones(len(transitions)),
+                                          TrainSettings(steps=80, batch_size=64), seed=0)
+    assert np.isfinite(losses["final_loss"]) and losses["final_loss"] < losses["initial_loss"]
+    assert policy.policy.config.n_obs_steps == 2 and policy.policy.config.horizon == 16
+    result = evaluate(policy, ["reach"], ["reach"], episodes=2, horizon=20, seed=0)
+    assert result[0].episodes == 2 and 0 < result[0].steps <= 40

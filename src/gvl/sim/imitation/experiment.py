@@ -124,9 +124,9 @@ def build_selections(dataset: Path, transitions: Transitions, manifest: Sequence
         chosen += [sel.voc_filtered(episodes, run, t) for t in config.thresholds]
         settings = WeightSettings(tau=config.awr_tau, clip=tuple(config.awr_clip))
         chosen.append(sel.awr(episodes, transitions.frame_index, frame_progress(run_dir), settings))
-        score = run_score_path(run_dir)
-        if (why := rabc_unavailable(dataset, score)) is None:
-            chosen.append(rabc(dataset, score, transitions, chunk_size=config.rabc_chunk, kappa=config.rabc_kappa))
+        if (why := rabc_unavailable()) is None:
+            chosen.append(rabc(dataset, run_score_path(run_dir), transitions, chunk_size=config.rabc_chunk,
+                               kappa=config.rabc_kappa))
         else:
             notes.append(why)
     return chosen, notes
