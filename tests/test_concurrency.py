@@ -41,7 +41,7 @@ def test_signals():
 
 def test_overload_halves_once_per_congestion_and_never_below_the_floor():
     clock = Clock()
-    limit = ConcurrencyLimit(16, clock=clock)
+    limit = ConcurrencyLimit(16, initial=16, clock=clock)
     early = [limit.acquire() for _ in range(3)]  # three requests out together
     clock.now = 1.0
     limit.release(early[0], "overload")
@@ -55,9 +55,10 @@ def test_overload_halves_once_per_congestion_and_never_below_the_floor():
     assert limit.limit == 1 and limit.in_flight == 0
 
 
-def test_successes_grow_the_limit_by_one_per_limits_worth():
+def test_after_a_cut_successes_grow_the_limit_by_one_per_limits_worth():
     clock = Clock()
-    limit = ConcurrencyLimit(6, initial=2, clock=clock)
+    limit = ConcurrencyLimit(6, initial=4, clock=clock)
+    finish(limit, clock, 1.0, "overload")  # ends slow start: 4 -> 2
     for _ in range(2):
         finish(limit, clock, 1.0)
     assert limit.limit == pytest.approx(2 + 1 / 2 + 1 / 2.5)
@@ -81,12 +82,13 @@ def test_rising_latency_cuts_but_ordinary_spread_does_not():
     grown = limit.limit
     finish(limit, clock, 2.9)  # under 3x the fastest recent answer: answers differ in length
     assert limit.limit > grown and limit.cuts == 0
+    before = limit.limit
     finish(limit, clock, 3.5)  # beyond it: queueing
-    assert limit.cuts == 1 and limit.limit == pytest.approx(grown / 2, abs=0.2)
+    assert limit.cuts == 1 and limit.limit == before / 2
 
 
 def test_acquire_waits_for_a_free_slot():
-    limit = ConcurrencyLimit(2)
+    limit = ConcurrencyLimit(2, initial=2)
     held = [limit.acquire(), limit.acquire()]
     got = threading.Event()
     waiter = threading.Thread(target=lambda: (limit.acquire(), got.set()), daemon=True)
@@ -106,7 +108,7 @@ def test_bad_bounds_are_refused():
 def test_a_retry_waits_its_backoff_holding_no_slot(openai_server):
     """A timeout frees the slot and cuts the limit; the backoff is spent outside the limit."""
     openai_server.enqueue(hang(2.0), error(503), drop(), ok("fine"))
-    limit = ConcurrencyLimit(4)
+    limit = ConcurrencyLimit(4, initial=4)
     in_flight_while_waiting: list[int] = []
 
     def sleep(seconds: float) -> None:
@@ -175,3 +177,111 @@ def test_gvl_score_adapts_unless_told_not_to(flags, expected):
     settings = command.score_settings(args)
     limit = estimator_for(settings.estimator, settings.run, 0.5).client.concurrency  # a Ray actor's half
     assert (limit and limit.max_limit) == expected
+
+
+def simulate_overload(limit: ConcurrencyLimit, clock: Clock, *, episodes: int = 120, threads: int = 32,
+                      capacity: int = 4, service: float = 0.5, timeout: float = 3.0) -> tuple[float, float]:
+    """A server answering `capacity` requests at a time, first come first served (abandoned ones too),
+    and a client of `threads` episodes at a time giving each request up after `timeout` and re-sending
+    it after a 1 s backoff; events in time order on `clock`. Returns (wall, requests per episode)."""
+    import heapq
+    import itertools
+
+    events: list = []
+    order = itertools.count()
+    busy, queued, waiting, todo = [0], [], [], list(range(episodes))
+    sent, last = [0], [0.0]
+
+    def at(t: float, kind: str, request: dict) -> None:
+        heapq.heappush(events, (t, next(order), kind, request))
+
+    def serve(request: dict) -> None:
+        busy[0] += 1
+        at(clock.now + service, "answered", request)
+
+    def send(episode: int) -> None:
+        if limit.in_flight >= limit.allowed:
+            waiting.append(episode)
+            return
+        request = {"episode": episode, "started": limit.acquire(), "live": True}
+        sent[0] += 1
+        serve(request) if busy[0] < capacity else queued.append(request)
+        at(clock.now + timeout, "timeout", request)
+
+    def next_episode() -> None:
+        if todo:
+            send(todo.pop(0))
+
+    def unblock() -> None:
+        while waiting and limit.in_flight < limit.allowed:
+            send(waiting.pop(0))
+
+    for _ in range(threads):
+        next_episode()
+    while events:
+        clock.now, _, kind, request = heapq.heappop(events)
+        if kind == "answered":
+            busy[0] -= 1
+            if queued:
+                serve(queued.pop(0))
+        if not request["live"] and kind != "retry":
+            continue
+        if kind == "answered":
+            request["live"] = False
+            limit.release(request["started"], "ok")
+            last[0] = clock.now
+            next_episode()
+        elif kind == "timeout":
+            request["live"] = False
+            limit.release(request["started"], "overload")
+            at(clock.now + 1.0, "retry", request)
+        else:
+            send(request["episode"])
+        unblock()
+    return last[0], sent[0] / episodes
+
+
+def test_an_overloaded_server_gets_what_it_can_answer_and_no_resent_requests():
+    """A capacity-4 server and 32 episodes at a time with a 3 s timeout: the old limit (the whole
+    ceiling at once, no throughput bound) re-sends a third of the requests; slow start and the
+    throughput bound send each episode once and finish as fast as fixed concurrency 4."""
+    clock = Clock()
+    old_wall, old_sent = simulate_overload(ConcurrencyLimit(32, initial=32, clock=clock), clock)
+    clock = Clock()
+    wall, sent = simulate_overload(ConcurrencyLimit(32, timeout=3.0, clock=clock), clock)
+    best = 120 * 0.5 / 4  # the server's own floor, which fixed concurrency 4 reaches
+    assert old_sent > 1.2 and old_wall > 1.2 * best
+    assert sent <= 1.02 and wall <= 1.05 * best
+
+
+def test_a_server_with_room_loses_nothing_to_slow_start():
+    """No capacity limit: starting at half the ceiling, the limit reaches it within the first round
+    trip, so 200 requests take the same 7 rounds as 32 at once."""
+    clock = Clock()
+    wall, sent = simulate_overload(ConcurrencyLimit(32, timeout=3.0, clock=clock), clock, episodes=200, capacity=10**6)
+    assert sent == 1.0 and wall == pytest.approx(7 * 0.5)
+
+
+def test_slow_start_doubles_per_round_trip_until_the_first_cut():
+    clock = Clock()
+    limit = ConcurrencyLimit(64, clock=clock)
+    assert limit.limit == 16  # half the ceiling, at most 16
+    for _ in range(16):
+        finish(limit, clock, 1.0)
+    assert limit.limit == 32  # one per answer
+    finish(limit, clock, 1.0, "overload")
+    assert limit.limit == 16
+    finish(limit, clock, 1.0)
+    assert limit.limit == pytest.approx(16 + 1 / 16)  # congestion avoidance from here
+
+
+def test_the_throughput_bound_keeps_what_is_out_answerable_within_half_a_timeout():
+    clock = Clock()
+    limit = ConcurrencyLimit(64, initial=64, timeout=10.0, clock=clock)
+    for _ in range(8):  # 8 answers in the first 4 s: 2 per second
+        finish(limit, clock, 0.5)
+    assert limit.allowed == int(8 / 4 * 10 * 0.5)
+    clock.now += 20  # nothing answered within a timeout: too little seen to bound anything
+    assert limit.allowed == 64
+    limit.expect_timeout(None)
+    assert limit.allowed == 64

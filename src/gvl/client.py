@@ -123,6 +123,8 @@ class Client:
         self.retry = retry
         self.limiter = limiter
         self.concurrency = concurrency
+        if concurrency is not None:  # its throughput bound keeps what is out answerable within this timeout
+            concurrency.expect_timeout(getattr(backend, "timeout", None))
         self.prices = prices
         self._sleep = sleep
         self.estimate_tokens = estimate_tokens

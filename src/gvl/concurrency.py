@@ -1,19 +1,29 @@
-"""How many requests may be in flight at once, found by AIMD against the server's signals.
+"""How many requests may be in flight at once, found against the server's signals (AIMD).
 
 A fixed concurrency is wrong for a server whose capacity is unknown: against one slow
 GPU, 32 requests queue behind each other, time out, are re-sent while the server still
 works on the first ones, and nothing ever finishes. `ConcurrencyLimit` caps the requests
-in flight by a limit that halves on a sign of overload — a timeout, a 5xx, a dropped
-connection, or an answer that took more than `latency_tolerance` times the fastest recent
-one — and grows back by one request per limit's worth of successes (TCP's congestion
-avoidance), so a run settles just above what the server can really work on at once.
+in flight by a limit that
+
+- starts at `initial` (default: half the ceiling, at most 16) and grows by one per answer
+  — doubling per round trip, TCP's slow start — until the first sign of overload, so a
+  first burst of the whole ceiling never lands on a server that can work on four;
+- halves on a sign of overload — a timeout, a 5xx, a dropped connection, or an answer
+  that took more than `latency_tolerance` times the fastest recent one — and from then
+  grows by one request per limit's worth of answers (TCP's congestion avoidance);
+- never lets more requests out than the server answered in the last `timeout` seconds,
+  scaled to half a timeout (Little's law: in flight = throughput x time in the system),
+  so those in flight are answered within half the timeout even when the queue builds
+  faster than the latency signal can tell.
 
 Why AIMD and not a latency-gradient limiter (Netflix's concurrency-limits, TCP Vegas):
 those read every rise of latency over its minimum as queueing and trim the limit for it,
 but a VLM's answer time varies several-fold on an idle server (answers differ in length),
 so they would throttle a healthy server. AIMD acts on clear signals only; its latency
 signal needs a multiple of the fastest recent answer, which queueing reaches and answer
-length rarely does.
+length rarely does, and the throughput bound uses the timeout the client would act on
+anyway. Against a server with room to spare, slow start from half the ceiling reaches
+it within the first round trip (each answer lets two more out).
 
 Only overload cuts once per episode of overload: a failure of a request sent before the
 last cut is the same congestion, already answered (as TCP cuts once per window).
@@ -46,33 +56,63 @@ def signal_of(error: BackendError | None) -> Signal:
 class ConcurrencyLimit:
     """A limit on requests in flight, between `min_limit` and `max_limit`, adapted by AIMD.
 
-    Thread-safe. `acquire` blocks while the limit is reached and returns the slot's start
-    time; `release(started, signal)` frees the slot and adapts the limit. `clock` is
-    injectable so tests can set latencies exactly.
+    Thread-safe. `acquire` blocks while `allowed` requests are out and returns the slot's
+    start time; `release(started, signal)` frees the slot and adapts the limit. `timeout`
+    (or `expect_timeout`, which the `Client` calls with its backend's) enables the
+    throughput bound. `clock` is injectable so tests can set latencies exactly.
     """
 
     def __init__(self, max_limit: int, *, initial: int | None = None, min_limit: int = 1, decrease: float = 0.5,
                  latency_tolerance: float = 3.0, window: int = 32, min_samples: int = 4,
-                 clock: Callable[[], float] = time.monotonic):
+                 timeout: float | None = None, clock: Callable[[], float] = time.monotonic):
         if not 1 <= min_limit <= max_limit:
             raise ValueError(f"need 1 <= min_limit <= max_limit, got {min_limit} and {max_limit}")
         self.max_limit, self.min_limit = max_limit, min_limit
-        self.limit = float(min(max_limit, max(min_limit, initial or max_limit)))
+        start = initial if initial is not None else min(16, max(1, max_limit // 2))
+        self.limit = float(min(max_limit, max(min_limit, start)))
         self.decrease, self.latency_tolerance, self.min_samples = decrease, latency_tolerance, min_samples
+        self.timeout = timeout
         self.in_flight = 0
         self.cuts = 0
+        self._slow_start = True  # until the first cut
         self._latencies: collections.deque[float] = collections.deque(maxlen=window)
+        self._answered: collections.deque[float] = collections.deque()  # when each recent answer arrived
+        self._first_sent: float | None = None
         self._last_cut = -math.inf
         self._clock = clock
         self._changed = threading.Condition()
 
+    def expect_timeout(self, timeout: float | None) -> None:
+        """The seconds after which the client gives a request up (None: never), for the throughput bound."""
+        with self._changed:
+            self.timeout = timeout
+
+    @property
+    def allowed(self) -> int:
+        """Requests that may be out now: the AIMD limit, within what the server answers in half a timeout."""
+        with self._changed:
+            return max(self.min_limit, min(int(self.limit), self._throughput_bound(self._clock())))
+
+    def _throughput_bound(self, now: float) -> int:
+        if self.timeout is None or self._first_sent is None:
+            return self.max_limit
+        while self._answered and self._answered[0] < now - self.timeout:
+            self._answered.popleft()
+        span = min(self.timeout, now - self._first_sent)
+        if len(self._answered) < self.min_samples or span <= 0:
+            return self.max_limit  # too little seen to bound anything
+        return int(len(self._answered) / span * self.timeout * 0.5)
+
     def acquire(self) -> float:
         """Wait for a free slot and take it; returns the start time to hand to `release`."""
         with self._changed:
-            while self.in_flight >= int(self.limit):
+            while self.in_flight >= self.allowed:
                 self._changed.wait()
             self.in_flight += 1
-            return self._clock()
+            now = self._clock()
+            if self._first_sent is None:
+                self._first_sent = now
+            return now
 
     def release(self, started: float, signal: Signal) -> None:
         """Free the slot taken at `started`; `signal` says how its request ended."""
@@ -83,10 +123,12 @@ class ConcurrencyLimit:
                 latency = now - started
                 slow = len(self._latencies) >= self.min_samples and latency > self.latency_tolerance * min(self._latencies)
                 self._latencies.append(latency)
+                if self.timeout is not None:
+                    self._answered.append(now)
                 if slow:
                     self._cut(started, now)
                 else:
-                    self.limit = min(float(self.max_limit), self.limit + 1.0 / self.limit)
+                    self.limit = min(float(self.max_limit), self.limit + (1.0 if self._slow_start else 1.0 / self.limit))
             elif signal == "overload":
                 self._cut(started, now)
             self._changed.notify_all()
@@ -95,5 +137,6 @@ class ConcurrencyLimit:
         if started <= self._last_cut:
             return  # sent under the old limit: the same congestion, already answered
         self.limit = max(float(self.min_limit), self.limit * self.decrease)
+        self._slow_start = False
         self._last_cut = now
         self.cuts += 1
