@@ -66,9 +66,30 @@ def score_dataset(
             concurrency=settings.run.concurrency, prefetch=settings.run.prefetch, executor=settings.run.executor,
             ray_address=settings.run.ray_address, ray_workers=settings.run.ray_workers,
             ray_timeout=settings.run.ray_timeout, on_row=on_row, retry_failed=settings.run.retry_failed, score=score,
-            context=context)
+            context=context, prepare_in_processes=process_preparer(settings, len(dataset) - len(store.finished)))
     finally:
         store.close()
+
+
+PROCESSES_FROM = 32  # episodes to score, for `--prepare-in auto` to prepare them in processes
+
+
+def process_preparer(settings: ScoreSettings, episodes: int) -> Any:
+    """The estimator factory the preparing processes use (`gvl.runs.processes`), or None for threads.
+
+    `auto` takes processes where they pay: a hosted model (a local one would be loaded
+    once per process), an estimator that prepares frames, several cores, and a batch of
+    at least `PROCESSES_FROM` episodes (a process costs one to two seconds to start, which
+    about 20 episodes of 30 LeRobot AV1 frames at 640x480 win back on two cores)."""
+    from gvl.runs.local import default_workers
+    from gvl.settings import HOSTED, estimator_for
+
+    where, client = settings.run.prepare_in, getattr(settings.estimator, "client", None)
+    if settings.run.executor != "local" or client is None or where == "threads":
+        return None
+    if where == "auto" and (client.family() not in HOSTED or default_workers() < 2 or episodes < PROCESSES_FROM):
+        return None
+    return functools.partial(estimator_for, settings.estimator, settings.run, sending=False)
 
 
 def estimate_dataset(source: str | Path | DatasetSettings, estimator: EstimatorSettings | Mapping[str, Any]) -> Any:

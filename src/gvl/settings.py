@@ -28,7 +28,7 @@ from gvl.sources.cameras import CameraLayout
 from gvl.types import Estimator
 
 Family = Literal[tuple(FAMILIES)]  # type: ignore[valid-type]
-_HOSTED = ("openai", "gemini", "anthropic")  # the families whose backends want an API key
+HOSTED = ("openai", "gemini", "anthropic")  # the families whose backends want an API key
 
 
 def option(default: Any = ..., help: str = "", *, identity: bool = True, **constraints: Any) -> Any:
@@ -89,7 +89,7 @@ class ClientSettings(Settings):
         from gvl.backends import make_backend
 
         options = {k: getattr(self, k) for k in self._BACKEND_OPTIONS if getattr(self, k) is not None}
-        if not sending and self.family() in _HOSTED:
+        if not sending and self.family() in HOSTED:
             options["api_key"] = "unused-by-a-dry-run"
         if self.openai_api is not None:
             if self.family() != "openai":
@@ -418,6 +418,10 @@ class RunSettings(Settings):
     prefetch: Optional[int] = option(None, "episodes decoded and encoded ahead of the request slots (default: "
                                            "--concurrency; at most concurrency + prefetch episodes are held)",
                                      identity=False, ge=0)
+    prepare_in: Literal["auto", "threads", "processes"] = option(
+        "auto", "where episodes are decoded, resized and JPEG-encoded: processes (one per core, past the GIL; "
+                "a second or two to start), threads (in this process), or auto (processes for a hosted model's "
+                "batch of 32 episodes or more on a machine with several cores, threads otherwise)", identity=False)
     rpm: Optional[float] = option(None, "client-side limit: requests per minute", identity=False, gt=0)
     tpm: Optional[float] = option(None, "client-side limit: tokens per minute", identity=False, gt=0)
     executor: Literal["local", "ray"] = option("local", "local: threads in this process; ray: Ray actors "

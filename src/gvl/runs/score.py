@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterator, Literal
 
 from gvl.errors import AccessDenied
 from gvl.runs.context import ContextExamples, ContextPlan
-from gvl.runs.local import run_pipelined
+from gvl.runs.local import default_workers, run_pipelined
 from gvl.runs.score_target import ScoreTarget
 from gvl.runs.rows import EpisodeRow
 from gvl.runs.store import RunStore
@@ -145,12 +145,16 @@ def score_episodes(
     retry_failed: bool = False,
     score: ScoreTarget | None = None,
     context: ContextPlan | None = None,
+    prepare_in_processes: EstimatorFactory | None = None,
 ) -> dict[str, Any]:
     """Score the episodes of `dataset` not yet in `store`; journal each, then finalize.
 
     Locally, up to `prefetch` episodes (default: `concurrency`) are prepared ahead of the
-    `concurrency` request slots (`gvl.runs.local.run_pipelined`). `retry_failed` also
-    redoes journaled episodes whose row is an error. Returns the run summary. `on_row`
+    `concurrency` request slots (`gvl.runs.local.run_pipelined`): in this process's
+    threads, or with `prepare_in_processes` (a factory of the same estimator, built in
+    each worker without a client that sends) in one process per core
+    (`gvl.runs.processes`). `retry_failed` also redoes journaled episodes whose row is
+    an error. Returns the run summary. `on_row`
     sees every new row (progress display). The per-frame values go to `score`
     (`gvl.runs.score_target`), checked before any scoring and written at the end.
     `context` shows each episode its in-context examples from the dataset
@@ -162,6 +166,7 @@ def score_episodes(
     already = store.finished - store.errors if retry_failed else store.finished
     todo = (i for i in dataset.indices if i not in already)
     rows: Iterator[EpisodeRow]
+    stack = contextlib.ExitStack()  # the preparing processes, if any: closed after the rows
     if executor == "ray":
         from gvl.runs.ray_executor import run_on_ray
 
@@ -169,13 +174,19 @@ def score_episodes(
         rows = run_on_ray(todo, dataset.open_args, work, concurrency, ray_address, ray_workers, ray_timeout)
     elif executor == "local":
         work = EpisodeWork(dataset, make_estimator(1.0), context)
-        rows = run_pipelined(todo, work.prepare, work.finish, concurrency=concurrency, prefetch=prefetch)
+        prepare: Callable[[int], Any] = work.prepare
+        if prepare_in_processes is not None:
+            from gvl.runs.processes import ProcessPreparer
+
+            prepare = stack.enter_context(ProcessPreparer(default_workers(), dataset.open_args, prepare_in_processes,
+                                                          context, local=work.prepare))
+        rows = run_pipelined(todo, prepare, work.finish, concurrency=concurrency, prefetch=prefetch)
     else:
         raise ValueError(f"unknown executor {executor!r}")
     new = 0
     # Closed on any way out (a journal that cannot be written): the episodes in flight finish,
     # so their answers are in the response cache for the rerun, and no more are started.
-    with contextlib.closing(rows):
+    with stack, contextlib.closing(rows):
         for row in rows:
             refusal = access_refusal(row)
             if refusal is not None:  # not journaled: with the settings fixed, the rerun asks it
@@ -187,5 +198,6 @@ def score_episodes(
                 on_row(row)
     wall = time.monotonic() - start
     extra = {"wall_seconds": round(wall, 3), "scored_now": new, "resumed_from": len(already & set(dataset.indices)),
-             "selected": len(dataset), "executor": executor, "concurrency": concurrency}
+             "selected": len(dataset), "executor": executor, "concurrency": concurrency,
+             "prepared_in": "processes" if prepare_in_processes is not None and executor == "local" else "threads"}
     return store.finalize(extra, score=score)
