@@ -6,8 +6,8 @@ LeRobot's defaults) at 640x480 (`--size`), 30 fps, from the real robot frames of
 ../shared/data/gvl_site cross-faded into motion. `gvl score` then scores it with the GVL
 estimator as a user would (30 frames per episode, sent at 512 px, cache off) against a
 model with a fixed latency and no capacity limit (`latency_server.py`, which decodes
-no image), at concurrency 16 and 32 as it comes (episodes prepared in one process per
-core) and at 32 with `--prepare-in threads`, each run a fresh process and a fresh server.
+no image), at concurrency 16 and 32 with episodes prepared by one thread per core and at
+32 by one process per core (`--prepare-in`), each run a fresh process and a fresh server.
 
 References, from the same run:
 - the floor: max(latency x episodes / concurrency, CPU seconds of preparation x
@@ -50,6 +50,9 @@ from tests.replay import DATA, SHARED  # noqa: E402
 
 CAMERA = "observation.images.top"
 MODEL = "bench-model"
+# As a user's install runs: this machine sets PYTHONDONTWRITEBYTECODE, which makes every start-up
+# compile gvl and its dependencies from source again (seconds, in the scoring loop's imports too).
+USER_ENV = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "OPENAI_API_KEY": "unused"}
 
 
 def write_dataset(root: Path, episodes: int, frames: int, size: tuple[int, int]) -> None:
@@ -110,7 +113,7 @@ def gvl_score(source: Path, base_url: str, out: Path, concurrency: int, episodes
                str(num_frames), "--image-size", str(image_size), "--concurrency", str(concurrency),
                "--episodes", f"0:{episodes}", "--output", str(out), *flags]
     start = time.perf_counter()
-    process = subprocess.Popen(command, env={**os.environ, "OPENAI_API_KEY": "unused"}, stdout=subprocess.DEVNULL)
+    process = subprocess.Popen(command, env=USER_ENV, stdout=subprocess.DEVNULL)
     rss = peak_tree_rss(process)
     wall = time.perf_counter() - start
     if process.returncode != 0:
@@ -223,11 +226,18 @@ def main() -> None:
               f"({prep['serial'] / prep['threads']:.2f}x), {cores} processes {prep['processes']:.2f} s "
               f"({prep['serial'] / prep['processes']:.2f}x) ({load()})", flush=True)
         bodies = request_bodies(source, args.episodes, *shape)
+        small = max(1, args.episodes // 5)  # first: it also leaves the bytecode caches a user's install has
+        server, base_url = start_server(args.latency)
+        try:
+            fifth = gvl_score(source, base_url, tmp / "small", 32, small, *shape, "--prepare-in", "processes")
+        finally:
+            server.kill()
         runs = {}
-        for concurrency, flags in ((16, ()), (32, ()), (32, ("--prepare-in", "threads"))):
+        for concurrency, flags in ((16, ("--prepare-in", "threads")), (32, ("--prepare-in", "threads")),
+                                   (32, ("--prepare-in", "processes"))):
             server, base_url = start_server(args.latency)
             try:
-                run = gvl_score(source, base_url, tmp / f"run{concurrency}{len(flags)}", concurrency, args.episodes,
+                run = gvl_score(source, base_url, tmp / f"run{concurrency}-{flags[-1]}", concurrency, args.episodes,
                                 *shape, *flags)
                 flight = server_stats(base_url)["in_flight"]
             finally:
@@ -248,13 +258,7 @@ def main() -> None:
                   f"{flight['mean']:.1f} p10 {flight['p10']:.0f} (bare client {bare_flight['mean']:.1f} / "
                   f"{bare_flight['p10']:.0f}); peak RSS with its children {run['rss_mb']:.0f} MB ({load()})",
                   flush=True)
-        small = max(1, args.episodes // 5)
-        server, base_url = start_server(args.latency)
-        try:
-            fifth = gvl_score(source, base_url, tmp / "small", 32, small, *shape)
-        finally:
-            server.kill()
-        whole = runs[32, ()]["rss_mb"]
+        whole = runs[32, ("--prepare-in", "processes")]["rss_mb"]
         print(f"peak RSS at C=32: {whole:.0f} MB for {args.episodes} episodes, {fifth['rss_mb']:.0f} "
               f"MB for {small}: ratio {whole / fifth['rss_mb']:.2f} ({load()})")
 

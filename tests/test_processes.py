@@ -11,7 +11,7 @@ import pytest
 from gvl.cli import main
 from gvl.runs.processes import ProcessPreparer
 from gvl.runs.score import EpisodeWork
-from gvl.scoring import PROCESSES_FROM, process_preparer, score_settings
+from gvl.scoring import PROCESSES_FROM, PROCESSES_FROM_CORES, process_preparer, score_settings
 from gvl.settings import RunSettings, estimator_for, estimator_settings
 from gvl.sources.datasets import open_dataset
 from gvl.sources.lerobot_writer import EpisodeData, write_lerobot_dataset
@@ -67,9 +67,9 @@ def test_a_broken_pool_prepares_in_this_process_and_loses_nothing(lerobot_set, c
 
 
 @pytest.mark.parametrize("model, where, episodes, cores, expected", [
-    ("openai:gpt-4o", "auto", PROCESSES_FROM, 2, True),
-    ("openai:gpt-4o", "auto", PROCESSES_FROM - 1, 2, False),  # too few to pay for starting processes
-    ("openai:gpt-4o", "auto", PROCESSES_FROM, 1, False),  # one core: nothing to gain
+    ("openai:gpt-4o", "auto", PROCESSES_FROM, PROCESSES_FROM_CORES, True),
+    ("openai:gpt-4o", "auto", PROCESSES_FROM - 1, 8, False),  # too few to pay for starting processes
+    ("openai:gpt-4o", "auto", 1000, PROCESSES_FROM_CORES - 1, False),  # few cores: threads are as fast
     ("transformers:tiny/local", "auto", 1000, 8, False),  # a local model would load in every process
     ("openai:gpt-4o", "threads", 1000, 8, False),
     ("openai:gpt-4o", "processes", 1, 1, True),

@@ -71,23 +71,28 @@ def score_dataset(
         store.close()
 
 
-PROCESSES_FROM = 32  # episodes to score, for `--prepare-in auto` to prepare them in processes
+PROCESSES_FROM = 32  # episodes to score, and cores, for `--prepare-in auto` to prepare them in processes
+PROCESSES_FROM_CORES = 4
 
 
 def process_preparer(settings: ScoreSettings, episodes: int) -> Any:
     """The estimator factory the preparing processes use (`gvl.runs.processes`), or None for threads.
 
     `auto` takes processes where they pay: a hosted model (a local one would be loaded
-    once per process), an estimator that prepares frames, several cores, and a batch of
-    at least `PROCESSES_FROM` episodes (a process costs one to two seconds to start, which
-    about 20 episodes of 30 LeRobot AV1 frames at 640x480 win back on two cores)."""
+    once per process), an estimator that prepares frames, at least `PROCESSES_FROM_CORES`
+    cores and a batch of at least `PROCESSES_FROM` episodes (a process costs a second or
+    two to start). On two cores threads are as fast in the pipe (the throughput
+    benchmark); two threads prepared 1.6x faster than one, so about a quarter of the work
+    holds the GIL, and by Amdahl's law threads stop scaling near 2.2x on four cores and
+    2.8x on eight, where processes keep scaling."""
     from gvl.runs.local import default_workers
     from gvl.settings import HOSTED, estimator_for
 
     where, client = settings.run.prepare_in, getattr(settings.estimator, "client", None)
     if settings.run.executor != "local" or client is None or where == "threads":
         return None
-    if where == "auto" and (client.family() not in HOSTED or default_workers() < 2 or episodes < PROCESSES_FROM):
+    if where == "auto" and (client.family() not in HOSTED or default_workers() < PROCESSES_FROM_CORES
+                            or episodes < PROCESSES_FROM):
         return None
     return functools.partial(estimator_for, settings.estimator, settings.run, sending=False)
 

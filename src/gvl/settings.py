@@ -421,7 +421,7 @@ class RunSettings(Settings):
     prepare_in: Literal["auto", "threads", "processes"] = option(
         "auto", "where episodes are decoded, resized and JPEG-encoded: processes (one per core, past the GIL; "
                 "a second or two to start), threads (in this process), or auto (processes for a hosted model's "
-                "batch of 32 episodes or more on a machine with several cores, threads otherwise)", identity=False)
+                "batch of 32 episodes or more on a machine with 4 cores or more, threads otherwise)", identity=False)
     rpm: Optional[float] = option(None, "client-side limit: requests per minute", identity=False, gt=0)
     tpm: Optional[float] = option(None, "client-side limit: tokens per minute", identity=False, gt=0)
     executor: Literal["local", "ray"] = option("local", "local: threads in this process; ray: Ray actors "
