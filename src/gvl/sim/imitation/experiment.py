@@ -220,6 +220,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         first = next(r for r in rows if r["selection"] == name)
         entry = {k: first[k] for k in ("selection", "method", "threshold", "kept_episodes", "kept_successful",
                                        "kept_precision")}
+        entry["policy"] = first.get("policy", MLP)  # rows written before --policy existed trained the MLP
         if mine:
             mean, lo, hi = seed_interval([r["success_rate"] for r in mine])
             k, n = sum(r["successes"] for r in mine), sum(r["eval_episodes"] for r in mine)

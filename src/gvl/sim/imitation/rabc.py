@@ -57,7 +57,8 @@ def lerobot_rabc_weights(dataset: Path, score: Path, transitions: Transitions, *
     with dataset_with_score(dataset, score) as root:  # RABCWeights reads every value it needs here
         weighter = RABCWeights(LeRobotDataset(repo_id, root=root), score_name=score.stem, signal_name=PROGRESS,
                                chunk_size=chunk_size, kappa=kappa, device=torch.device("cpu"))
-    weights, _ = weighter.compute_batch_weights({"index": torch.as_tensor(transitions.index)})
+    index = torch.tensor(transitions.index)  # a copy: the Arrow-backed array is read-only
+    weights, _ = weighter.compute_batch_weights({"index": index})
     return weights.numpy().astype(float)
 
 
