@@ -78,3 +78,26 @@ def test_auto_prepares_in_processes_only_where_they_pay(model, where, episodes, 
     monkeypatch.setattr("gvl.runs.local.default_workers", lambda: cores)
     settings = score_settings("data", {"estimator": "gvl", "client": {"model": model}}, RunSettings(prepare_in=where))
     assert (process_preparer(settings, episodes) is not None) == expected
+
+
+def test_a_sim_folder_reopens_with_its_labels_and_reference_goals(tmp_path):
+    """A worker (process or Ray actor) must see the `gvl sim generate` folder, not the LeRobot set under it."""
+    import numpy as np
+
+    from gvl.sim.dataset import SimDataset
+    from gvl.sources.datasets import reopen_dataset
+
+    ramps = [grey_episode(T, 48, 64)[::-1] if i == 2 else grey_episode(T, 48, 64) for i in range(4)]
+    write_lerobot_dataset(tmp_path / "sim", (EpisodeData({"observation.images.top": r}, task="reach") for r in ramps),
+                          fps=10, crf=18)
+    rows = [{"episode_index": i, "kind": "expert" if i < 2 else "noisy", "success": i != 2, "task": "reach",
+             "seed": 10 + i} for i in range(4)]
+    (tmp_path / "sim" / "manifest.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    dataset = SimDataset(tmp_path / "sim", episodes=[1, 2, 3], reference_goals=True)
+    again = reopen_dataset(dataset.open_args)
+    assert type(again) is SimDataset and again.indices == dataset.indices == [1, 2, 3]
+    for index in dataset.indices:
+        mine, theirs = dataset.episode(index), again.episode(index)
+        assert theirs.metadata == mine.metadata and theirs.metadata["kind"] == rows[index]["kind"]
+        assert np.array_equal(theirs.goal, mine.goal) and mine.metadata["goal_episode"] == (1 if index == 0 else 0)
+    assert reopen_dataset(dataset.open_args, episodes=None).indices == [0, 1, 2, 3]

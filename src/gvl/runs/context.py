@@ -64,11 +64,11 @@ def plan_context(dataset: EpisodeDataset, k: int, context_from: str | None, seed
 
 def _all_indices(dataset: EpisodeDataset) -> list[int]:
     """Every episode of the dataset, not only the scored selection: examples may come from outside it."""
-    from gvl.sources.datasets import open_dataset
+    from gvl.sources.datasets import reopen_dataset
 
     if dataset.open_args.get("episodes") is None:
         return list(dataset.indices)
-    return list(open_dataset(**{**dataset.open_args, "episodes": None}).indices)
+    return list(reopen_dataset(dataset.open_args, episodes=None).indices)
 
 
 class ContextExamples:

@@ -31,9 +31,9 @@ _WORK: Any = None  # this worker process's EpisodeWork
 def _start_worker(open_args: dict[str, Any], make_estimator: Callable[[float], Any], context: Any) -> None:
     global _WORK
     from gvl.runs.score import EpisodeWork
-    from gvl.sources.datasets import open_dataset
+    from gvl.sources.datasets import reopen_dataset
 
-    _WORK = EpisodeWork(open_dataset(**open_args), make_estimator(1.0), context)
+    _WORK = EpisodeWork(reopen_dataset(open_args), make_estimator(1.0), context)
 
 
 def _prepare(index: int) -> Any:

@@ -19,7 +19,7 @@ from gvl.runs.local import default_workers, run_pipelined
 from gvl.runs.score_target import ScoreTarget
 from gvl.runs.rows import EpisodeRow
 from gvl.runs.store import RunStore
-from gvl.sources.datasets import open_dataset
+from gvl.sources.datasets import reopen_dataset
 from gvl.sources.episodes import EpisodeDataset
 from gvl.types import Estimator, Trajectory
 
@@ -127,7 +127,7 @@ def too_many_failures(summary: dict[str, Any], max_failed: float) -> str | None:
 
 def _ray_work(open_args: dict[str, Any], share: float, make_estimator: EstimatorFactory,
               context: ContextPlan | None = None) -> EpisodeWork:
-    return EpisodeWork(open_dataset(**open_args), make_estimator(share), context)
+    return EpisodeWork(reopen_dataset(open_args), make_estimator(share), context)
 
 
 def score_episodes(

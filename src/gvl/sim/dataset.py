@@ -52,7 +52,10 @@ class SimDataset(EpisodeDataset):
         self.root = Path(root)
         self.manifest = {int(row["episode_index"]): row for row in read_manifest(self.root)}
         self.inner = open_dataset(self.root, cameras=cameras, camera_layout=camera_layout)
-        super().__init__(self.inner.indices, episodes, dict(self.inner.open_args))
+        super().__init__(self.inner.indices, episodes, {
+            "opener": f"{__name__}:SimDataset", "root": str(self.root), "episodes": episodes,
+            "cameras": list(cameras) if cameras else None, "camera_layout": camera_layout,
+            "reference_goals": reference_goals})
         self.name, self.source = self.inner.name, self.inner.source
         self.references = reference_episodes(self.manifest.values()) if reference_goals else {}
         self._goals: dict[int, np.ndarray] = {}

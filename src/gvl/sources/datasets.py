@@ -14,6 +14,21 @@ from gvl.sources.cameras import CameraLayout
 from gvl.sources.episodes import EpisodeDataset
 from gvl.text import checked_text
 
+def reopen_dataset(open_args: dict[str, Any], **changes: Any) -> EpisodeDataset:
+    """The dataset an `EpisodeDataset.open_args` describes, opened again (in a worker process, on a
+    Ray actor), with `changes` to its options. A dataset class of its own (a `gvl sim generate`
+    folder, with its labels and reference goals) names itself under `opener` ("module:Class"), so
+    a worker does not read it as the plain LeRobot set underneath."""
+    import importlib
+
+    options = {**open_args, **changes}
+    opener = options.pop("opener", None)
+    if opener is None:
+        return open_dataset(**options)
+    module, name = opener.split(":")
+    return getattr(importlib.import_module(module), name)(**options)
+
+
 def open_dataset(
     source: str | Path,
     *,

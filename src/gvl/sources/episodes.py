@@ -3,9 +3,9 @@
 A dataset is a list of episode indices and a way to open one episode as a `Trajectory`
 when it is needed. Iterating opens episodes one at a time and decodes nothing (frames
 are read by the estimator), so a million-episode dataset costs a list of integers.
-`open_args` reopen the same dataset in another process (a Ray worker). The loaders
-(LeRobot, HDF5, RLDS, manifests) subclass `EpisodeDataset`; `gvl.sources.datasets.open_dataset`
-picks one by what a path is.
+`open_args` reopen the same dataset in another process (a Ray actor, a preparing process:
+`gvl.sources.datasets.reopen_dataset`). The loaders (LeRobot, HDF5, RLDS, manifests)
+subclass `EpisodeDataset`; `gvl.sources.datasets.open_dataset` picks one by what a path is.
 """
 from __future__ import annotations
 
