@@ -4,14 +4,14 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from scipy import stats
-
 
 def seed_interval(rates: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
     """Mean of per-seed success rates with a Student-t interval over seeds (training variance included).
 
     One seed has no spread to measure: its interval is the whole [0, 1].
     """
+    from scipy import stats  # here, not at the top: every `gvl` command's parser imports this module's package
+
     n = len(rates)
     mean = sum(rates) / n
     if n < 2:
@@ -23,6 +23,8 @@ def seed_interval(rates: Sequence[float], level: float = 0.95) -> tuple[float, f
 
 def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion (rollout-to-rollout variation only)."""
+    from scipy import stats
+
     if trials == 0:
         return 0.0, 1.0
     z = float(stats.norm.ppf(0.5 + level / 2))
