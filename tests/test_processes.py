@@ -59,6 +59,7 @@ def test_a_broken_pool_prepares_in_this_process_and_loses_nothing(lerobot_set, c
     with caplog.at_level(logging.WARNING, "gvl.runs.processes"), \
             ProcessPreparer(2, dataset.open_args, _crash, None, local=work.prepare) as prepare:
         prepared = [prepare(i) for i in range(4)]
+        assert prepare.fell_back
     here = [work.prepare(i) for i in range(4)]
     assert [p.trajectory.id for p in prepared] == [h.trajectory.id for h in here]
     assert all(p.prepared.failed is None and p.prepared.query.images == h.prepared.query.images

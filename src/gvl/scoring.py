@@ -58,20 +58,22 @@ def score_dataset(
     score = target_for(dataset, Path(output), provenance(settings), name=settings.run.score_name,
                        repo_id=settings.dataset.repo_id, spread=getattr(settings.estimator, "permutations", 1) > 1)
     try:
+        done = store.finished - store.errors if settings.run.retry_failed else store.finished
+        to_score = sum(i not in done for i in dataset.indices)
         if on_start is not None:
-            done = store.finished - store.errors if settings.run.retry_failed else store.finished
-            on_start(len(dataset), sum(i not in done for i in dataset.indices))
+            on_start(len(dataset), to_score)
         return score_episodes(
             dataset, functools.partial(estimator_for, settings.estimator, settings.run), store,
             concurrency=settings.run.concurrency, prefetch=settings.run.prefetch, executor=settings.run.executor,
             ray_address=settings.run.ray_address, ray_workers=settings.run.ray_workers,
             ray_timeout=settings.run.ray_timeout, on_row=on_row, retry_failed=settings.run.retry_failed, score=score,
-            context=context, prepare_in_processes=process_preparer(settings, len(dataset) - len(store.finished)))
+            context=context, prepare_in_processes=process_preparer(settings, to_score))
     finally:
         store.close()
 
 
-PROCESSES_FROM = 32  # episodes to score, and cores, for `--prepare-in auto` to prepare them in processes
+# `--prepare-in auto` prepares in processes from this many episodes to score, on this many cores
+PROCESSES_FROM = 32
 PROCESSES_FROM_CORES = 4
 
 

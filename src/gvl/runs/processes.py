@@ -1,9 +1,10 @@
 """Episodes prepared in worker processes, for machines where threads cannot use every core.
 
 Preparing an episode for a VLM (decoding 30 video frames, resizing, JPEG encoding) is CPU
-work, and threads share one interpreter: on two cores, two threads prepared LeRobot AV1
-episodes only 1.26x faster than one, two processes 1.69x (`benchmarks/lerobot_throughput.py`).
-So a `ProcessPreparer` keeps one process per core, each with the dataset opened and an
+work, and threads share one interpreter: about a quarter of it holds the GIL
+(`benchmarks/lerobot_throughput.py`), so threads stop scaling past a few cores (on two,
+they kept the pipe at the CPU floor and processes were slower; `gvl.scoring.process_preparer`
+picks). A `ProcessPreparer` keeps one process per core, each with the dataset opened and an
 estimator built once (from `open_args` and settings, which pickle: no frames or clients
 travel), and hands back prepared episodes: their JPEG bytes and the episode's identity.
 It is called from the pipe's preparing threads (`gvl.runs.local`), which wait on it
@@ -60,6 +61,11 @@ class ProcessPreparer:
                     log.warning("preparing episodes in worker processes failed (%s); preparing them in this "
                                 "process from now on", exc)
         return self._local(index)
+
+    @property
+    def fell_back(self) -> bool:
+        """Whether the pool broke and episodes have since been prepared in this process."""
+        return self._broken.is_set()
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)

@@ -130,6 +130,13 @@ def _ray_work(open_args: dict[str, Any], share: float, make_estimator: Estimator
     return EpisodeWork(reopen_dataset(open_args), make_estimator(share), context)
 
 
+def _prepared_in(processes: Any) -> str:
+    """Where the run's episodes were prepared, for its summary."""
+    if processes is None:
+        return "threads"
+    return "processes, then threads (the pool broke)" if processes.fell_back else "processes"
+
+
 def score_episodes(
     dataset: EpisodeDataset,
     make_estimator: EstimatorFactory,
@@ -167,6 +174,7 @@ def score_episodes(
     todo = (i for i in dataset.indices if i not in already)
     rows: Iterator[EpisodeRow]
     stack = contextlib.ExitStack()  # the preparing processes, if any: closed after the rows
+    processes = None
     if executor == "ray":
         from gvl.runs.ray_executor import run_on_ray
 
@@ -178,8 +186,9 @@ def score_episodes(
         if prepare_in_processes is not None:
             from gvl.runs.processes import ProcessPreparer
 
-            prepare = stack.enter_context(ProcessPreparer(default_workers(), dataset.open_args, prepare_in_processes,
-                                                          context, local=work.prepare))
+            prepare = processes = stack.enter_context(ProcessPreparer(default_workers(), dataset.open_args,
+                                                                      prepare_in_processes, context,
+                                                                      local=work.prepare))
         rows = run_pipelined(todo, prepare, work.finish, concurrency=concurrency, prefetch=prefetch)
     else:
         raise ValueError(f"unknown executor {executor!r}")
@@ -199,5 +208,5 @@ def score_episodes(
     wall = time.monotonic() - start
     extra = {"wall_seconds": round(wall, 3), "scored_now": new, "resumed_from": len(already & set(dataset.indices)),
              "selected": len(dataset), "executor": executor, "concurrency": concurrency,
-             "prepared_in": "processes" if prepare_in_processes is not None and executor == "local" else "threads"}
+             "prepared_in": _prepared_in(processes)}
     return store.finalize(extra, score=score)

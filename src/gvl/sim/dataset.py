@@ -53,7 +53,7 @@ class SimDataset(EpisodeDataset):
         self.manifest = {int(row["episode_index"]): row for row in read_manifest(self.root)}
         self.inner = open_dataset(self.root, cameras=cameras, camera_layout=camera_layout)
         super().__init__(self.inner.indices, episodes, {
-            "opener": f"{__name__}:SimDataset", "root": str(self.root), "episodes": episodes,
+            "opener": SimDataset, "root": str(self.root), "episodes": episodes,
             "cameras": list(cameras) if cameras else None, "camera_layout": camera_layout,
             "reference_goals": reference_goals})
         self.name, self.source = self.inner.name, self.inner.source

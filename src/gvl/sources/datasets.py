@@ -17,16 +17,10 @@ from gvl.text import checked_text
 def reopen_dataset(open_args: dict[str, Any], **changes: Any) -> EpisodeDataset:
     """The dataset an `EpisodeDataset.open_args` describes, opened again (in a worker process, on a
     Ray actor), with `changes` to its options. A dataset class of its own (a `gvl sim generate`
-    folder, with its labels and reference goals) names itself under `opener` ("module:Class"), so
-    a worker does not read it as the plain LeRobot set underneath."""
-    import importlib
-
+    folder, with its labels and reference goals) gives itself as `opener` (it pickles by
+    reference), so a worker does not read it as the plain LeRobot set underneath."""
     options = {**open_args, **changes}
-    opener = options.pop("opener", None)
-    if opener is None:
-        return open_dataset(**options)
-    module, name = opener.split(":")
-    return getattr(importlib.import_module(module), name)(**options)
+    return options.pop("opener", open_dataset)(**options)
 
 
 def open_dataset(
