@@ -65,6 +65,9 @@ def main() -> None:
 
     class Handler(BaseHTTPRequestHandler):
         protocol_version = "HTTP/1.1"
+        # As real servers (uvicorn, vLLM) do: else the body, written after the headers, waits for the
+        # client's delayed ACK, +40 ms on every answer on a keep-alive connection.
+        disable_nagle_algorithm = True
 
         def log_message(self, *_):
             pass

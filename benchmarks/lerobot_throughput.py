@@ -6,8 +6,10 @@ LeRobot's defaults) at 640x480 (`--size`), 30 fps, from the real robot frames of
 ../shared/data/gvl_site cross-faded into motion. `gvl score` then scores it with the GVL
 estimator as a user would (30 frames per episode, sent at 512 px, cache off) against a
 model with a fixed latency and no capacity limit (`latency_server.py`, which decodes
-no image), at concurrency 16 and 32 with episodes prepared by one thread per core and at
-32 by one process per core (`--prepare-in`), each run a fresh process and a fresh server.
+no image, and sets TCP_NODELAY as real servers do), at concurrency 16 and 32 with episodes
+prepared by one thread per core — each with the default adaptive limit (slow start from
+half the ceiling) and with `--fixed-concurrency` (the pipe alone) — and at 32 by one
+process per core (`--prepare-in`), each run a fresh process and a fresh server.
 
 References, from the same run:
 - the floor: max(latency x episodes / concurrency, CPU seconds of preparation x
@@ -17,7 +19,8 @@ References, from the same run:
   at the same concurrency;
 - preparation of the same sample by one thread per core and by one process per core
   (do threads suffice, or is a process pool needed?).
-Reported: the scoring loop's wall (summary.json) and the process's, over the floor and
+Reported: the scoring loop's wall (summary.json's `wall_seconds`: from the client built
+to the last row journaled, as the bare client is timed) and the process's, over the floor and
 over the bare client; requests in flight over time (mean, 10th percentile) as the
 server saw them; peak RSS (the process and its preparing processes) for the whole
 dataset against a fifth of it.
@@ -49,6 +52,7 @@ from tests.gvl_site import load_recorded, recorded_files  # noqa: E402
 from tests.replay import DATA, SHARED  # noqa: E402
 
 CAMERA = "observation.images.top"
+FIXED = "--fixed-concurrency"  # the pipe alone: no slow start, no adaptive limit
 MODEL = "bench-model"
 # As a user's install runs: this machine sets PYTHONDONTWRITEBYTECODE, which makes every start-up
 # compile gvl and its dependencies from source again (seconds, in the scoring loop's imports too).
@@ -233,7 +237,9 @@ def main() -> None:
         finally:
             server.kill()
         runs = {}
-        for concurrency, flags in ((16, ("--prepare-in", "threads")), (32, ("--prepare-in", "threads")),
+        bares: dict[int, tuple[float, dict]] = {}
+        for concurrency, flags in ((16, ("--prepare-in", "threads")), (16, ("--prepare-in", "threads", FIXED)),
+                                   (32, ("--prepare-in", "threads")), (32, ("--prepare-in", "threads", FIXED)),
                                    (32, ("--prepare-in", "processes"))):
             server, base_url = start_server(args.latency)
             try:
@@ -242,16 +248,18 @@ def main() -> None:
                 flight = server_stats(base_url)["in_flight"]
             finally:
                 server.kill()
-            server, base_url = start_server(args.latency)
-            try:
-                bare = bare_client(bodies, base_url, concurrency)
-                bare_flight = server_stats(base_url)["in_flight"]
-            finally:
-                server.kill()
+            if concurrency not in bares:  # one bare client per concurrency, its own server
+                server, base_url = start_server(args.latency)
+                try:
+                    bares[concurrency] = bare_client(bodies, base_url, concurrency), server_stats(base_url)["in_flight"]
+                finally:
+                    server.kill()
+            bare, bare_flight = bares[concurrency]
             network = args.latency * args.episodes / concurrency
             floor = max(network, prep["cpu_per_episode"] * args.episodes / cores)
             runs[concurrency, flags] = run
-            print(f"C={concurrency} {' '.join(flags) or '(default)'}, prepared in {run['prepared_in']}: gvl score "
+            limit = "fixed concurrency" if FIXED in flags else "adaptive limit (default)"
+            print(f"C={concurrency} {limit}, prepared in {run['prepared_in']}: gvl score "
                   f"loop {run['loop']:.2f} s (process {run['wall']:.2f} s), floor {floor:.2f} s "
                   f"(network {network:.2f} s) -> {run['loop'] / floor:.3f}x the floor (target <= 1.15); "
                   f"{run['loop'] / bare:.3f}x the bare client {bare:.2f} s (target <= 1.1); in flight mean "

@@ -34,6 +34,8 @@ PROMPT = Prompt((TextPart("Frame 1:"), ImagePart(jpeg())), system="expert")
 class Recorder:
     """A Limiter and Prices double: the client only calls these protocols."""
 
+    counts_tokens = True
+
     def __init__(self):
         self.acquired: list[int] = []
         self.recorded: list[Usage] = []
@@ -203,6 +205,16 @@ def test_default_token_estimate_counts_text_and_images(openai_server):
     make_client(openai_server, [], limiter=limiter).complete(PROMPT)
     (estimate,) = limiter.acquired
     assert estimate > len(PROMPT.text) // 4  # the image counts too
+
+
+@pytest.mark.parametrize("tpm", [None, 10_000])
+def test_tokens_are_estimated_only_for_a_token_budget(openai_server, tpm):
+    from gvl.ratelimit import RateLimiter
+
+    estimated: list[Prompt] = []
+    limiter = RateLimiter(rpm=600, tpm=tpm)
+    make_client(openai_server, [], limiter=limiter, estimate_tokens=lambda p: estimated.append(p) or 50).complete(PROMPT)
+    assert estimated == ([PROMPT] if tpm else [])
 
 
 def test_cost_is_none_without_prices(openai_server):

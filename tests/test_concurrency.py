@@ -33,7 +33,8 @@ def finish(limit: ConcurrencyLimit, clock: Clock, latency: float, signal="ok") -
 
 def test_signals():
     assert signal_of(None) == "ok"
-    for overload in (RequestTimeout("t"), ServerError("500"), ConnectionFailure("reset")):
+    assert signal_of(RequestTimeout("t")) == "timeout"  # overload, and the server may still be on it
+    for overload in (ServerError("500"), ConnectionFailure("reset")):
         assert signal_of(overload) == "overload"
     assert signal_of(RateLimitError("429")) == "neutral"  # the rate limiter's business
     assert signal_of(PermanentError("401")) == "neutral"
@@ -85,6 +86,28 @@ def test_rising_latency_cuts_but_ordinary_spread_does_not():
     before = limit.limit
     finish(limit, clock, 3.5)  # beyond it: queueing
     assert limit.cuts == 1 and limit.limit == before / 2
+
+
+def test_a_timed_out_request_stays_out_until_the_server_is_past_it():
+    """A server works on requests its client gave up on: a timeout keeps its slot until the server
+    answers one sent after it (or another timeout passes), so its retry is not added on top."""
+    clock = Clock()
+    limit = ConcurrencyLimit(8, initial=4, timeout=10.0, clock=clock)
+    lost, sent_with_it = limit.acquire(), limit.acquire()
+    clock.now = 10.0
+    limit.release(lost, "timeout")
+    assert (limit.limit, limit.abandoned, limit.allowed) == (2, 1, 1)  # cut, and the lost one still counts
+    limit.release(sent_with_it, "ok")  # sent at the same time: says nothing about the server being past it
+    assert limit.abandoned == 1
+    finish(limit, clock, 0.5)  # sent after it, answered: the server is past the lost request
+    assert limit.abandoned == 0 and limit.allowed == 2
+    later = limit.acquire()
+    clock.now += 0.1
+    limit.release(later, "timeout")
+    clock.now += 9.9
+    assert limit.abandoned == 1
+    clock.now += 0.1  # a whole timeout after it was given up
+    assert limit.abandoned == 0
 
 
 def test_acquire_waits_for_a_free_slot():
@@ -180,10 +203,12 @@ def test_gvl_score_adapts_unless_told_not_to(flags, expected):
 
 
 def simulate_overload(limit: ConcurrencyLimit, clock: Clock, *, episodes: int = 120, threads: int = 32,
-                      capacity: int = 4, service: float = 0.5, timeout: float = 3.0) -> tuple[float, float]:
+                      capacity: int = 4, service: float = 0.5, timeout: float = 3.0,
+                      signal: str = "timeout") -> tuple[float, float]:
     """A server answering `capacity` requests at a time, first come first served (abandoned ones too),
-    and a client of `threads` episodes at a time giving each request up after `timeout` and re-sending
-    it after a 1 s backoff; events in time order on `clock`. Returns (wall, requests per episode)."""
+    and a client of `threads` episodes at a time giving each request up after `timeout` (telling the
+    limit `signal`) and re-sending it after a 1 s backoff; events in time order on `clock`. Returns
+    (wall, requests per episode)."""
     import heapq
     import itertools
 
@@ -233,7 +258,7 @@ def simulate_overload(limit: ConcurrencyLimit, clock: Clock, *, episodes: int = 
             next_episode()
         elif kind == "timeout":
             request["live"] = False
-            limit.release(request["started"], "overload")
+            limit.release(request["started"], signal)
             at(clock.now + 1.0, "retry", request)
         else:
             send(request["episode"])
@@ -252,6 +277,18 @@ def test_an_overloaded_server_gets_what_it_can_answer_and_no_resent_requests():
     best = 120 * 0.5 / 4  # the server's own floor, which fixed concurrency 4 reaches
     assert old_sent > 1.2 and old_wall > 1.2 * best
     assert sent <= 1.02 and wall <= 1.05 * best
+
+
+def test_abandoned_requests_keep_retries_off_a_server_that_answers_one_at_a_time():
+    """Capacity 1: 16 requests out at first, 10 cannot be answered within the timeout. Counting them
+    as still out (as the server works through them) re-sends fewer and finishes sooner than freeing
+    their slots at once."""
+    clock = Clock()
+    freed = simulate_overload(ConcurrencyLimit(32, timeout=3.0, clock=clock), clock, episodes=60, capacity=1,
+                              signal="overload")
+    clock = Clock()
+    wall, sent = simulate_overload(ConcurrencyLimit(32, timeout=3.0, clock=clock), clock, episodes=60, capacity=1)
+    assert sent < 0.85 * freed[1] and wall < 0.85 * freed[0], (wall, sent, freed)
 
 
 def test_a_server_with_room_loses_nothing_to_slow_start():

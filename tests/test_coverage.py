@@ -61,7 +61,8 @@ def score(manifest, server, out, *extra) -> list[dict]:
     assert main(["score", str(manifest), "--backend", "openai", "--model", "test-vlm", "--base-url",
                  server.base_url, "--output", str(out), "--num-frames", str(T), "--no-progress",
                  "--concurrency", "1", *extra]) == 0
-    return [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    return sorted(rows, key=lambda row: row["episode_index"])  # journaled as they finish
 
 
 def test_reasks_merge_to_the_median_and_low_coverage_withholds_the_voc(manifest, openai_server, tmp_path, capsys):

@@ -97,6 +97,25 @@ def test_extra_body_and_logprob_options_reach_the_server(openai_server):
     assert body["logprobs"] is True and body["top_logprobs"] == 3 and body["top_k"] == 20
 
 
+@pytest.mark.parametrize("api", ["chat", "responses"])
+def test_sends_what_the_sdks_own_create_sends(openai_server, api):
+    """The backend posts its body by hand (skipping `create`'s type transform, for speed):
+    the server must get the request `create` sends: the same JSON, its length, the same headers."""
+    import openai
+
+    backend = backend_for(openai_server, api=api, logprobs=True, top_logprobs=2, extra_body={"top_k": 20})
+    backend.complete(PROMPT)
+    arguments = {k: v for k, v in backend.request(PROMPT).items() if k != "top_k"}
+    sdk = openai.OpenAI(api_key=KEY, base_url=openai_server.base_url, max_retries=0)
+    (sdk.responses if api == "responses" else sdk.chat.completions).create(**arguments, extra_body={"top_k": 20})
+    ours, theirs = openai_server.requests
+    assert (ours.method, ours.path, ours.body) == (theirs.method, theirs.path, theirs.body)  # keys in another order
+    assert ours.body["top_k"] == 20 and ours.body["model"] == "test-model"
+    dropped = {"x-stainless-retry-count", "x-stainless-read-timeout"}  # per attempt
+    assert {k: v for k, v in ours.headers.items() if k not in dropped} == \
+        {k: v for k, v in theirs.headers.items() if k not in dropped}
+
+
 # ----------------------------------------------------------------------------- answers
 
 

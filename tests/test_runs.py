@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from gvl.errors import InputError
 from gvl.runs import scores as fs
@@ -327,6 +327,52 @@ def test_episodes_are_prepared_while_the_slots_wait_on_the_network():
     wall = time.monotonic() - started
     assert wall < 1.1, wall
     assert sum(w > 0.05 for w in prepared_before_asked) >= 4  # most episodes waited, prepared, for a slot
+
+
+@pytest.mark.timeout(120)  # a pipe that loses a wake-up hangs
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 12), st.integers(1, 5), st.integers(0, 4), st.integers(1, 3), st.randoms(use_true_random=False))
+def test_the_pipe_gives_every_item_once_and_at_one_slot_in_order(n, concurrency, prefetch, workers, random):
+    """Whatever the sizes and however long each step takes: every result once, the pipe ends, and
+    one slot asks in the items' order (threads prepare out of order)."""
+    delays = [(random.random() * 0.002, random.random() * 0.002) for _ in range(n)]
+
+    def prepare(i):
+        time.sleep(delays[i][0])
+        return i
+
+    def finish(i):
+        time.sleep(delays[i][1])
+        return i
+
+    results = list(run_pipelined(range(n), prepare, finish, concurrency=concurrency, prefetch=prefetch,
+                                 workers=workers))
+    assert sorted(results) == list(range(n))
+    if concurrency == 1:
+        assert results == list(range(n))
+
+
+def test_a_slot_goes_on_to_its_next_episode_without_waiting_for_the_caller():
+    """The caller journals each result in its own time; a slot whose answer arrived takes the next
+    prepared episode at once (a dispatcher that refilled slots between results left them idle)."""
+    gaps, last_end, lock = [], {}, threading.Lock()
+
+    def finish(i):
+        me = threading.get_ident()
+        with lock:
+            if me in last_end:
+                gaps.append(time.monotonic() - last_end[me])
+        time.sleep(0.02)
+        with lock:
+            last_end[me] = time.monotonic()
+        return i
+
+    results = []
+    for result in run_pipelined(range(12), lambda i: i, finish, concurrency=2, prefetch=10):
+        time.sleep(0.05)  # a slow caller
+        results.append(result)
+    assert sorted(results) == list(range(12))
+    assert len(gaps) == 10 and max(gaps) < 0.03, gaps  # the caller takes 0.05 s a result
 
 
 def test_without_prefetch_an_episode_is_taken_only_for_a_free_slot():

@@ -59,6 +59,8 @@ class RetryPolicy(pydantic.BaseModel):
 class Limiter(Protocol):
     """Client-side requests/tokens per minute (gvl.ratelimit); the client only calls it."""
 
+    counts_tokens: bool  # whether `acquire` needs the token estimate (a tokens-per-minute budget)
+
     def acquire(self, estimated_tokens: int) -> None: ...
 
     def record(self, usage: Usage) -> None: ...
@@ -101,7 +103,8 @@ class Client:
 
     With `concurrency` (a `gvl.concurrency.ConcurrencyLimit` shared by every thread),
     each attempt holds one of its slots only while its request is out: a retry waits
-    its backoff holding none, and is sent only after the attempt it repeats has ended.
+    its backoff holding none, and is sent only after the attempt it repeats has ended
+    (a timed-out one still counts against the limit while the server works on it).
     Thread-safe: it keeps no per-call state, so one client serves many threads at once.
     `sleep` is injectable so tests (and simulations) need not wait out real backoffs.
     """
@@ -188,7 +191,8 @@ class Client:
 
     def _call(self, prompt: Prompt, send: Callable[[Prompt], Completion]) -> tuple[Completion | None, BackendError | None, float]:
         if self.limiter is not None:
-            self.limiter.acquire(self._estimated_tokens(prompt))
+            # Estimating reads every image's header (~1 ms for 8 images): only for a token budget.
+            self.limiter.acquire(self._estimated_tokens(prompt) if self.limiter.counts_tokens else 0)
         slot = self.concurrency.acquire() if self.concurrency is not None else None
         start = time.monotonic()
         completion, error = self._send(prompt, send)

@@ -14,7 +14,13 @@ in flight by a limit that
 - never lets more requests out than the server answered in the last `timeout` seconds,
   scaled to half a timeout (Little's law: in flight = throughput x time in the system),
   so those in flight are answered within half the timeout even when the queue builds
-  faster than the latency signal can tell.
+  faster than the latency signal can tell;
+- counts a request the client gave up on (a timeout) as still out — a server need not
+  learn that its client left, and works through the abandoned requests before the ones
+  sent next — until the server answers a request sent after it, or another timeout has
+  passed. Without this, a burst of timeouts freed as many slots at once and their
+  retries queued behind the abandoned work (in the overload simulation against a server
+  that answers one at a time: 1.70 requests per episode, with it 1.38).
 
 Why AIMD and not a latency-gradient limiter (Netflix's concurrency-limits, TCP Vegas):
 those read every rise of latency over its minimum as queueing and trim the limit for it,
@@ -39,27 +45,31 @@ from typing import Callable, Literal
 from gvl.errors import BackendError, ConnectionFailure, RequestTimeout, ServerError
 
 # What an attempt's end says about the server's load.
-Signal = Literal["ok", "overload", "neutral"]
-_OVERLOAD = (RequestTimeout, ServerError, ConnectionFailure)
+Signal = Literal["ok", "timeout", "overload", "neutral"]
+_OVERLOAD = (ServerError, ConnectionFailure)
 
 
 def signal_of(error: BackendError | None) -> Signal:
-    """`ok` for an answer, `overload` for timeouts, 5xx and dropped connections; others say nothing.
+    """`ok` for an answer; `timeout` (the server may still be working on it) and `overload`
+    (5xx, dropped connections) are signs of overload; others say nothing.
 
     A 429 is neutral here: it is about the request rate, which `gvl.ratelimit` handles.
     """
     if error is None:
         return "ok"
+    if isinstance(error, RequestTimeout):
+        return "timeout"
     return "overload" if isinstance(error, _OVERLOAD) else "neutral"
 
 
 class ConcurrencyLimit:
     """A limit on requests in flight, between `min_limit` and `max_limit`, adapted by AIMD.
 
-    Thread-safe. `acquire` blocks while `allowed` requests are out and returns the slot's
-    start time; `release(started, signal)` frees the slot and adapts the limit. `timeout`
-    (or `expect_timeout`, which the `Client` calls with its backend's) enables the
-    throughput bound. `clock` is injectable so tests can set latencies exactly.
+    Thread-safe. `acquire` blocks while `allowed` requests are out (abandoned ones
+    included) and returns the slot's start time; `release(started, signal)` frees the slot
+    and adapts the limit. `timeout` (or `expect_timeout`, which the `Client` calls with its
+    backend's) enables the throughput bound and the abandoned requests' accounting.
+    `clock` is injectable so tests can set latencies exactly.
     """
 
     def __init__(self, max_limit: int, *, initial: int | None = None, min_limit: int = 1, decrease: float = 0.5,
@@ -78,6 +88,7 @@ class ConcurrencyLimit:
         self._latencies: collections.deque[float] = collections.deque(maxlen=window)
         self._answered: collections.deque[float] = collections.deque()  # when each recent answer arrived
         self._first_sent: float | None = None
+        self._abandoned: list[tuple[float, float]] = []  # (sent, given up) of timed-out requests
         self._last_cut = -math.inf
         self._clock = clock
         self._changed = threading.Condition()
@@ -89,9 +100,26 @@ class ConcurrencyLimit:
 
     @property
     def allowed(self) -> int:
-        """Requests that may be out now: the AIMD limit, within what the server answers in half a timeout."""
+        """Requests that may be out now (abandoned ones count as out): the AIMD limit, within
+        what the server answers in half a timeout."""
         with self._changed:
-            return max(self.min_limit, min(int(self.limit), self._throughput_bound(self._clock())))
+            now = self._clock()
+            return max(self.min_limit, min(int(self.limit), self._throughput_bound(now)) - self._still_abandoned(now))
+
+    @property
+    def abandoned(self) -> int:
+        """Timed-out requests the server is taken to be still working on."""
+        with self._changed:
+            return self._still_abandoned(self._clock())
+
+    def _still_abandoned(self, now: float) -> int:
+        """Abandoned requests the server has not visibly passed; another whole timeout after one was
+        given up, it is taken to be done (or dropped)."""
+        if self.timeout is None:
+            self._abandoned.clear()  # no timeout: nothing is ever given up on
+        else:
+            self._abandoned = [(sent, left) for sent, left in self._abandoned if now - left < self.timeout]
+        return len(self._abandoned)
 
     def _throughput_bound(self, now: float) -> int:
         if self.timeout is None or self._first_sent is None:
@@ -107,7 +135,10 @@ class ConcurrencyLimit:
         """Wait for a free slot and take it; returns the start time to hand to `release`."""
         with self._changed:
             while self.in_flight >= self.allowed:
-                self._changed.wait()
+                # abandoned requests also leave with time: look again then, not only on a release
+                now = self._clock()
+                expiry = min((left for _, left in self._abandoned), default=None)
+                self._changed.wait(None if expiry is None else max(0.01, expiry + self.timeout - now))
             self.in_flight += 1
             now = self._clock()
             if self._first_sent is None:
@@ -125,12 +156,16 @@ class ConcurrencyLimit:
                 self._latencies.append(latency)
                 if self.timeout is not None:
                     self._answered.append(now)
+                # the server answered a request sent after these: it is past them
+                self._abandoned = [(sent, left) for sent, left in self._abandoned if sent >= started]
                 if slow:
                     self._cut(started, now)
                 else:
                     self.limit = min(float(self.max_limit), self.limit + (1.0 if self._slow_start else 1.0 / self.limit))
-            elif signal == "overload":
+            elif signal in ("overload", "timeout"):
                 self._cut(started, now)
+                if signal == "timeout" and self.timeout is not None:
+                    self._abandoned.append((started, now))
             self._changed.notify_all()
 
     def _cut(self, started: float, now: float) -> None:

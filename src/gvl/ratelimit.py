@@ -68,6 +68,10 @@ class RateLimiter:
         self._clock, self._sleep = clock, sleep
         self._lock = threading.Lock()
 
+    @property
+    def counts_tokens(self) -> bool:
+        return self.tokens is not None
+
     def acquire(self, estimated_tokens: int) -> None:
         """Block until one request of about `estimated_tokens` fits the limits, then take it."""
         while True:

@@ -32,6 +32,8 @@ from typing import Any, Literal, Mapping
 from urllib.parse import urlsplit
 
 import openai
+from openai.types.chat import ChatCompletion
+from openai.types.responses import Response
 
 from gvl.backends import openai_responses
 from gvl.backends.base import SettingsBackend, error_for_status, retry_after_seconds, scrub
@@ -41,6 +43,9 @@ from gvl.types import Completion, ImagePart, Prompt, TextPart, TokenLogprob, Usa
 OPENAI_HOST = "api.openai.com"
 PLACEHOLDER_KEY = "not-needed"
 API = Literal["chat", "responses"]
+# Where each API posts, what its answer parses into; and the SDK's own `create` options.
+_ROUTES = {"chat": ("/chat/completions", ChatCompletion), "responses": ("/responses", Response)}
+_BEARER_AUTH: Any = {"security": {"bearer_auth": True}}
 
 
 class OpenAIBackend(SettingsBackend):
@@ -103,9 +108,14 @@ class OpenAIBackend(SettingsBackend):
     # ------------------------------------------------------------------ contract
 
     def complete(self, prompt: Prompt) -> Completion:
-        create = self._client.responses.create if self.api == "responses" else self._client.chat.completions.create
+        # `post` (the SDK's route for a request built by hand) rather than `create`: `create`
+        # first walks the request through the SDK's type-driven transform (key aliases, dates),
+        # which leaves these plain strings as they are and costs ~3 ms of CPU per 8-image
+        # request under the GIL, a third of the client's work per answer. Same client,
+        # authentication, timeouts, errors and parsed answer; the tests compare the bytes sent.
+        path, answer_type = _ROUTES[self.api]
         try:
-            response = create(**self.request(prompt))
+            response = self._client.post(path, body=self.request(prompt), cast_to=answer_type, options=_BEARER_AUTH)
         except openai.APIError as exc:
             raise self._map_error(exc) from None
         except json.JSONDecodeError as exc:
@@ -122,7 +132,8 @@ class OpenAIBackend(SettingsBackend):
     # ------------------------------------------------------------------ request
 
     def request(self, prompt: Prompt) -> dict[str, Any]:
-        """The keyword arguments of `chat.completions.create` (or `responses.create`) for `prompt`."""
+        """The JSON body posted for `prompt`: the arguments of `chat.completions.create` (or
+        `responses.create`) with `extra_body` merged in, as the SDK merges it."""
         if self.api == "responses":
             return openai_responses.request(self.model, prompt, temperature=self.temperature,
                                             max_tokens=self.max_tokens, logprobs=self.logprobs,
@@ -142,9 +153,7 @@ class OpenAIBackend(SettingsBackend):
             kwargs["logprobs"] = True
             if self.top_logprobs:
                 kwargs["top_logprobs"] = self.top_logprobs
-        if self.extra_body:
-            kwargs["extra_body"] = self.extra_body
-        return kwargs
+        return {**kwargs, **self.extra_body}
 
     # ------------------------------------------------------------------ errors
 

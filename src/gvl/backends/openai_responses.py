@@ -34,7 +34,7 @@ _FINISH = {"content_filter": "content_filter", "max_output_tokens": "length"}
 
 def request(model: str, prompt: Prompt, *, temperature: float | None, max_tokens: int | None, logprobs: bool,
             top_logprobs: int, extra_body: dict[str, Any]) -> dict[str, Any]:
-    """The keyword arguments of `client.responses.create` for `prompt`."""
+    """The JSON body of `client.responses.create` for `prompt` (`extra_body` merged in)."""
     kwargs: dict[str, Any] = {
         "model": model,
         "input": [{"role": "user", "content": [_content_part(p) for p in prompt.parts]}],
@@ -50,9 +50,7 @@ def request(model: str, prompt: Prompt, *, temperature: float | None, max_tokens
         kwargs["include"] = [LOGPROBS_INCLUDE]
         if top_logprobs:
             kwargs["top_logprobs"] = top_logprobs
-    if extra_body:
-        kwargs["extra_body"] = extra_body
-    return kwargs
+    return {**kwargs, **extra_body}
 
 
 def _content_part(part: TextPart | ImagePart) -> dict[str, Any]:

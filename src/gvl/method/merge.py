@@ -56,12 +56,14 @@ def merge_answers(answers: Sequence[Sequence[float]]) -> Merged:
     if stack.ndim != 2:
         raise InputError(f"answers must all give one value per frame, got shape {stack.shape}")
     counts = (~np.isnan(stack)).sum(axis=0)
+    if len(stack) == 1:  # the common case (one answer, no re-ask) is its own median: numpy's nan-reductions cost ~1 ms
+        return Merged(values=tuple(float(v) for v in stack[0]), spread=None, counts=tuple(int(c) for c in counts))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
         values = np.nanmedian(stack, axis=0)
         spread = np.where(counts >= 2, np.nanstd(stack, axis=0), np.nan)
     return Merged(
         values=tuple(float(v) for v in values),
-        spread=tuple(float(s) for s in spread) if len(stack) > 1 else None,
+        spread=tuple(float(s) for s in spread),
         counts=tuple(int(c) for c in counts),
     )

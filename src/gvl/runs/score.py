@@ -167,7 +167,6 @@ def score_episodes(
     `context` shows each episode its in-context examples from the dataset
     (`gvl.runs.context`). `gvl.score_dataset` is the entry point built on this.
     """
-    start = time.monotonic()
     if score is not None:
         score.check()  # before hours of scoring, not after
     already = store.finished - store.errors if retry_failed else store.finished
@@ -192,6 +191,10 @@ def score_episodes(
         rows = run_pipelined(todo, prepare, work.finish, concurrency=concurrency, prefetch=prefetch)
     else:
         raise ValueError(f"unknown executor {executor!r}")
+    # `wall_seconds` times the scoring itself, as a bare client's time is taken: from the client
+    # built (a second of SDK import) to the last row journaled; Ray's start-up and the preparing
+    # processes' spawning are in it, opening the dataset and writing the outputs are not.
+    start = time.monotonic()
     new = 0
     # Closed on any way out (a journal that cannot be written): the episodes in flight finish,
     # so their answers are in the response cache for the rerun, and no more are started.

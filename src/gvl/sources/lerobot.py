@@ -91,23 +91,17 @@ def read_info(path: Path) -> Info:
 class EpisodeFrames:
     """One camera's frames of one episode, with the length the metadata declares.
 
-    `len` answers from the metadata (no file is opened to list a dataset); `read` checks
-    the video agrees before returning frames.
+    `len` answers from the metadata (no file is opened to list a dataset); the video
+    checks it agrees when it is first opened to read (`VideoFrames(expected_frames=...)`).
     """
 
-    def __init__(self, video: VideoFrames, length: int, name: str):
-        self.video, self.length, self.name = video, length, name
-        self._checked = False
+    def __init__(self, video: VideoFrames, length: int):
+        self.video, self.length = video, length
 
     def __len__(self) -> int:
         return self.length
 
     def read(self, indices: Sequence[int]) -> list:
-        if not self._checked:
-            found = len(self.video)
-            if found != self.length:
-                raise InputError(f"{self.name}: metadata says {self.length} frames, the video window has {found}")
-            self._checked = True
         return self.video.read(indices)
 
 
@@ -183,14 +177,14 @@ class LeRobotEpisodes(EpisodeDataset):
         if self.version.startswith("v3"):
             chunk, file, start, end = meta["videos"][key]
             path = self.root / template.format(video_key=key, chunk_index=chunk, file_index=file)
-            video = VideoFrames(path, start_s=start, end_s=end)
+            window = {"start_s": start, "end_s": end}
         else:
             chunk = index // self.info.chunks_size
             path = self.root / template.format(episode_chunk=chunk, video_key=key, episode_index=index)
-            video = VideoFrames(path)
+            window = {}
         if not path.is_file():
             raise InputError(f"{name}: video {path} is missing")
-        return EpisodeFrames(video, meta["length"], name)
+        return EpisodeFrames(VideoFrames(path, **window, expected_frames=meta["length"], name=name), meta["length"])
 
     def episode(self, index: int) -> Trajectory:
         if index not in self._episodes:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 import av
+from av.video.reformatter import VideoReformatter
 import numpy as np
 
 from gvl.errors import InputError
@@ -110,22 +111,21 @@ class StreamIndex:
         return position if position < len(self.pts) and self.pts[position] == pts else None
 
 
-def index_stream(path: Path, start_s: float | None = None, end_s: float | None = None) -> StreamIndex:
-    """Demux (never decode) the packets of the window [start_s, end_s) of `path`'s video."""
-    with open_video(path) as container:
-        stream = container.streams.video[0]
-        time_base = stream.time_base
-        rate = stream.average_rate or stream.guessed_rate
-        fps = float(rate) if rate else None
-        end_pts = None if end_s is None else end_s / time_base
-        seek_pts = 0 if start_s is None else max(0, int((start_s - _tolerance(fps)) / time_base))
-        if seek_pts:
-            container.seek(seek_pts, stream=stream, backward=True)
+def index_stream(container, path: Path, start_s: float | None = None, end_s: float | None = None) -> StreamIndex:
+    """Demux (never decode) the packets of the window [start_s, end_s) of the video open in `container`."""
+    stream = container.streams.video[0]
+    time_base = stream.time_base
+    rate = stream.average_rate or stream.guessed_rate
+    fps = float(rate) if rate else None
+    end_pts = None if end_s is None else end_s / time_base
+    seek_pts = 0 if start_s is None else max(0, int((start_s - _tolerance(fps)) / time_base))
+    if seek_pts:
+        container.seek(seek_pts, stream=stream, backward=True)
+    pts, keys = _demux_timestamps(container, stream, end_pts)
+    if seek_pts and (not pts or min(pts) > seek_pts):
+        # The container's seek index overshot the window start: read from the top.
+        container.seek(0, stream=stream, backward=True)
         pts, keys = _demux_timestamps(container, stream, end_pts)
-        if seek_pts and (not pts or min(pts) > seek_pts):
-            # The container's seek index overshot the window start: read from the top.
-            container.seek(0, stream=stream, backward=True)
-            pts, keys = _demux_timestamps(container, stream, end_pts)
     if not pts:
         raise InputError(f"{path}: the video has no frames")
     order = np.argsort(pts, kind="stable")
@@ -201,7 +201,9 @@ class VideoFrames:
 
     Frame i is the i-th frame shown (of the window). Picklable for Ray: the state is the
     path, the window and the small stream index; the container is opened per `read`, so
-    threads and processes never share one.
+    threads and processes never share one. With `expected_frames` (what a dataset's
+    metadata declares), the first look at the video checks it has that many, naming the
+    episode as `name`.
     """
 
     def __init__(
@@ -211,6 +213,8 @@ class VideoFrames:
         end_s: float | None = None,
         *,
         seek_cost: float = DEFAULT_SEEK_COST,
+        expected_frames: int | None = None,
+        name: str | None = None,
     ):
         self.path = Path(path)
         if not self.path.is_file():
@@ -220,12 +224,25 @@ class VideoFrames:
         self.start_s = start_s
         self.end_s = end_s
         self.seek_cost = seek_cost
+        self.expected_frames = expected_frames
+        self.name = name or str(self.path)
         self._index: StreamIndex | None = None
 
     @property
     def index(self) -> StreamIndex:
         if self._index is None:
-            self._index = index_stream(self.path, self.start_s, self.end_s)
+            with open_video(self.path) as container:
+                return self._index_in(container)
+        return self._index
+
+    def _index_in(self, container) -> StreamIndex:
+        """The stream index, demuxed from the open `container` the first time (one open per read)."""
+        if self._index is None:
+            index = index_stream(container, self.path, self.start_s, self.end_s)
+            if self.expected_frames is not None and index.count != self.expected_frames:
+                raise InputError(f"{self.name}: metadata says {self.expected_frames} frames, "
+                                 f"the video window has {index.count}")
+            self._index = index
         return self._index
 
     @property
@@ -241,18 +258,21 @@ class VideoFrames:
         return self.index.count
 
     def read(self, indices: Sequence[int]) -> list[np.ndarray]:
-        indices = checked_indices(indices, len(self), self.path)
-        if not indices:
-            return []
-        index = self.index
-        wanted = sorted({index.first + i for i in indices})
-        runs = plan_decode(wanted, index.keyframes, self.seek_cost)
         decoded: dict[int, np.ndarray] = {}
+        # One reformatter for the whole read, as PyAV advises: `frame.to_ndarray(format=...)`
+        # sets up a new colour converter for every frame, 6x the conversion itself at 128 px.
+        to_rgb = VideoReformatter()
         with open_video(self.path) as container:
+            index = self._index_in(container)
+            indices = checked_indices(indices, index.count, self.path)
+            if not indices:
+                return []
+            wanted = sorted({index.first + i for i in indices})
+            runs = plan_decode(wanted, index.keyframes, self.seek_cost)
             stream = container.streams.video[0]
             stream.thread_type = "AUTO" if _mean_run_length(runs) >= FRAME_THREADING_MIN_RUN else "SLICE"
             for run in runs:
-                self._decode_run(container, stream, run, decoded)
+                self._decode_run(container, stream, run, decoded, to_rgb)
         frames, seen = [], set()
         for i in indices:
             frame = decoded[index.first + i]
@@ -260,22 +280,23 @@ class VideoFrames:
             seen.add(i)
         return frames
 
-    def _decode_run(self, container, stream, run: Run, decoded: dict[int, np.ndarray]) -> None:
+    def _decode_run(self, container, stream, run: Run, decoded: dict[int, np.ndarray], to_rgb: VideoReformatter) -> None:
         """Decode `run` into `decoded`; if the seek landed past its start, redo it from the top.
 
         Seeking to a keyframe's own timestamp lands on it in every container tried, but a
         container with a poor seek index may land later, which would silently skip frames.
         """
         index = self.index
-        reached = self._decode_from(container, stream, int(index.pts[run.start]), run.targets, decoded)
+        reached = self._decode_from(container, stream, int(index.pts[run.start]), run.targets, decoded, to_rgb)
         missing = [p for p in run.targets if p not in decoded]
         if missing and reached is not None and reached > run.start:
-            self._decode_from(container, stream, int(index.pts[0]), tuple(missing), decoded)
+            self._decode_from(container, stream, int(index.pts[0]), tuple(missing), decoded, to_rgb)
             missing = [p for p in run.targets if p not in decoded]
         if missing:
             raise InputError(f"{self.path}: frame {missing[0] - index.first} could not be decoded (truncated or corrupt video?)")
 
-    def _decode_from(self, container, stream, seek_pts: int, targets: tuple[int, ...], decoded) -> int | None:
+    def _decode_from(self, container, stream, seek_pts: int, targets: tuple[int, ...], decoded,
+                     to_rgb: VideoReformatter) -> int | None:
         """Seek, decode forward converting only `targets`; returns the first position decoded."""
         index = self.index
         wanted, last = set(targets), targets[-1]
@@ -288,7 +309,7 @@ class VideoFrames:
             if first_reached is None:
                 first_reached = position
             if position in wanted and position not in decoded:
-                decoded[position] = frame.to_ndarray(format="rgb24")
+                decoded[position] = to_rgb.reformat(frame, format="rgb24").to_ndarray()
             if position >= last:
                 break
         return first_reached
