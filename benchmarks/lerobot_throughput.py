@@ -14,10 +14,11 @@ process per core (`--prepare-in`), each run a fresh process and a fresh server.
 References, from the same run:
 - the floor: max(latency x episodes / concurrency, CPU seconds of preparation x
   episodes / cores), with the CPU seconds per episode (open, decode, resize, JPEG)
-  measured by preparing a sample of episodes one after another;
+  measured by preparing every episode one after another (a sample of the first 24 read
+  10-25% low here: episodes differ);
 - a bare client: the same requests, built beforehand, POSTed by an httpx thread pool
   at the same concurrency;
-- preparation of the same sample by one thread per core and by one process per core
+- preparation of the same episodes by one thread per core and by one process per core
   (do threads suffice, or is a process pool needed?).
 Reported: the scoring loop's wall (summary.json's `wall_seconds`: from the client built
 to the last row journaled, as the bare client is timed) and the process's, over the floor and
@@ -202,7 +203,7 @@ def main() -> None:
     parser.add_argument("--num-frames", type=int, default=30, help="frames gvl sends per episode")
     parser.add_argument("--image-size", type=int, default=512, help="gvl score --image-size")
     parser.add_argument("--latency", type=float, default=0.4)
-    parser.add_argument("--sample", type=int, default=24, help="episodes whose preparation is timed")
+    parser.add_argument("--sample", type=int, default=0, help="episodes whose preparation is timed (0: all)")
     parser.add_argument("--data", type=Path, help="dataset folder (written if absent, reused if present)")
     args = parser.parse_args()
     if not DATA.exists():
@@ -223,7 +224,7 @@ def main() -> None:
               f"{info['total_episodes']} episodes of {info['total_frames'] // info['total_episodes']} frames at "
               f"{info['features'][CAMERA]['shape'][1]}x{info['features'][CAMERA]['shape'][0]}; gvl sends "
               f"{args.num_frames} frames at {args.image_size} px")
-        prep_sample = list(range(min(args.sample, args.episodes)))
+        prep_sample = list(range(min(args.sample or args.episodes, args.episodes)))
         prep = preparation(source, prep_sample, cores, *shape)
         print(f"preparation of {len(prep_sample)} episodes: {prep['cpu_per_episode'] * 1000:.0f} ms CPU each; "
               f"serial {prep['serial']:.2f} s, {cores} threads {prep['threads']:.2f} s "
