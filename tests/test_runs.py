@@ -352,6 +352,25 @@ def test_the_pipe_gives_every_item_once_and_at_one_slot_in_order(n, concurrency,
         assert results == list(range(n))
 
 
+@pytest.mark.parametrize("where", ["prepare", "finish"])
+def test_an_error_in_either_step_reaches_the_caller_and_starts_nothing_more(where):
+    """A bug that raises (the steps record failures, so only a bug does) is raised to the caller,
+    never lost behind the slots stopping, whichever thread meets it first."""
+    for _ in range(20):  # the race between the error and the slots' ends, many times
+        started = []
+
+        def step(i, name):
+            started.append((name, i))
+            if name == where and i == 3:
+                raise RuntimeError(f"{name} broke on {i}")
+            return i
+
+        with pytest.raises(RuntimeError, match=f"{where} broke on 3"):
+            list(run_pipelined(range(40), lambda i: step(i, "prepare"), lambda i: step(i, "finish"),
+                               concurrency=8, prefetch=0))
+        assert len(started) < 2 * 40  # it stopped: not every item went through
+
+
 def test_a_slot_goes_on_to_its_next_episode_without_waiting_for_the_caller():
     """The caller journals each result in its own time; a slot whose answer arrived takes the next
     prepared episode at once (a dispatcher that refilled slots between results left them idle)."""

@@ -71,16 +71,16 @@ def run_pipelined(items: Iterable[T], prepare: Callable[[T], P], finish: Callabl
                 number, item = taken
                 handoff.put(number, prepare(item))
         except BaseException as exc:  # a failing iterator or `prepare`: the caller raises it
+            results.put(_Raised(exc))  # before the stop, so it is ahead of the slots' ends
             handoff.stop()
-            results.put(_Raised(exc))
 
     def ask() -> None:
         try:
             while (item := handoff.next()) is not _END:
                 results.put(finish(item))
         except BaseException as exc:
-            handoff.stop()
             results.put(_Raised(exc))
+            handoff.stop()
         finally:
             results.put(_END)
 
