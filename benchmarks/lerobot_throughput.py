@@ -8,7 +8,7 @@ estimator as a user would (30 frames per episode, sent at 512 px, cache off) aga
 model with a fixed latency and no capacity limit (`latency_server.py`, which decodes
 no image, and sets TCP_NODELAY as real servers do), at concurrency 16 and 32 with episodes
 prepared by one thread per core — each with the default adaptive limit (slow start from
-half the ceiling) and with `--fixed-concurrency` (the pipe alone) — and at 32 by one
+16 requests) and with `--fixed-concurrency` (the pipe alone) — and at 32 by one
 process per core (`--prepare-in`), each run a fresh process and a fresh server.
 
 References, from the same run:

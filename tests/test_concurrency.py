@@ -292,17 +292,22 @@ def test_abandoned_requests_keep_retries_off_a_server_that_answers_one_at_a_time
 
 
 def test_a_server_with_room_loses_nothing_to_slow_start():
-    """No capacity limit: starting at half the ceiling, the limit reaches it within the first round
+    """No capacity limit: starting at 16, the limit reaches a ceiling of 32 within the first round
     trip, so 200 requests take the same 7 rounds as 32 at once."""
     clock = Clock()
     wall, sent = simulate_overload(ConcurrencyLimit(32, timeout=3.0, clock=clock), clock, episodes=200, capacity=10**6)
     assert sent == 1.0 and wall == pytest.approx(7 * 0.5)
+    clock = Clock()  # a ceiling of 16 is the first burst itself: 250 requests in 16 rounds, as fixed 16
+    wall, _ = simulate_overload(ConcurrencyLimit(16, timeout=3.0, clock=clock), clock, episodes=250, threads=16,
+                                capacity=10**6)
+    assert wall == pytest.approx(16 * 0.5)
 
 
 def test_slow_start_doubles_per_round_trip_until_the_first_cut():
     clock = Clock()
     limit = ConcurrencyLimit(64, clock=clock)
-    assert limit.limit == 16  # half the ceiling, at most 16
+    assert limit.limit == 16  # the first burst, whatever the ceiling above it
+    assert ConcurrencyLimit(8, clock=clock).limit == 8  # a lower ceiling is sent whole
     for _ in range(16):
         finish(limit, clock, 1.0)
     assert limit.limit == 32  # one per answer

@@ -5,9 +5,11 @@ GPU, 32 requests queue behind each other, time out, are re-sent while the server
 works on the first ones, and nothing ever finishes. `ConcurrencyLimit` caps the requests
 in flight by a limit that
 
-- starts at `initial` (default: half the ceiling, at most 16) and grows by one per answer
-  — doubling per round trip, TCP's slow start — until the first sign of overload, so a
-  first burst of the whole ceiling never lands on a server that can work on four;
+- starts at `initial` (default: `FIRST_BURST`, 16, or the ceiling if lower — a fixed first
+  burst, as TCP's initial window is fixed, so a higher ceiling never means a bigger blind
+  burst) and grows by one per answer — doubling per round trip, TCP's slow start — until
+  the first sign of overload, so a first burst of 32 never lands on a server that can work
+  on four;
 - halves on a sign of overload — a timeout, a 5xx, a dropped connection, or an answer
   that took more than `latency_tolerance` times the fastest recent one — and from then
   grows by one request per limit's worth of answers (TCP's congestion avoidance);
@@ -28,8 +30,9 @@ but a VLM's answer time varies several-fold on an idle server (answers differ in
 so they would throttle a healthy server. AIMD acts on clear signals only; its latency
 signal needs a multiple of the fastest recent answer, which queueing reaches and answer
 length rarely does, and the throughput bound uses the timeout the client would act on
-anyway. Against a server with room to spare, slow start from half the ceiling reaches
-it within the first round trip (each answer lets two more out).
+anyway. Against a server with room to spare, slow start from 16 reaches a ceiling of 32
+within the first round trip (each answer lets two more out); what it costs is that first
+round trip carrying 16, not 32 (see the throughput benchmark).
 
 Only overload cuts once per episode of overload: a failure of a request sent before the
 last cut is the same congestion, already answered (as TCP cuts once per window).
@@ -43,6 +46,10 @@ import time
 from typing import Callable, Literal
 
 from gvl.errors import BackendError, ConnectionFailure, RequestTimeout, ServerError
+
+# Requests sent before any answer: 16 x 0.5 s of work is answered within a 3 s timeout by a server
+# that works on four at a time (the overload benchmark); twice that is not.
+FIRST_BURST = 16
 
 # What an attempt's end says about the server's load.
 Signal = Literal["ok", "timeout", "overload", "neutral"]
@@ -78,7 +85,7 @@ class ConcurrencyLimit:
         if not 1 <= min_limit <= max_limit:
             raise ValueError(f"need 1 <= min_limit <= max_limit, got {min_limit} and {max_limit}")
         self.max_limit, self.min_limit = max_limit, min_limit
-        start = initial if initial is not None else min(16, max(1, max_limit // 2))
+        start = initial if initial is not None else min(FIRST_BURST, max_limit)
         self.limit = float(min(max_limit, max(min_limit, start)))
         self.decrease, self.latency_tolerance, self.min_samples = decrease, latency_tolerance, min_samples
         self.timeout = timeout
