@@ -200,6 +200,10 @@ def test_gvl_score_adapts_unless_told_not_to(flags, expected):
     settings = command.score_settings(args)
     limit = estimator_for(settings.estimator, settings.run, 0.5).client.concurrency  # a Ray actor's half
     assert (limit and limit.max_limit) == expected
+    if limit is not None:
+        assert limit.limit == 4  # and half the first burst (16): the run's burst is shared like its ceiling
+    whole = estimator_for(settings.estimator, settings.run.model_copy(update={"concurrency": 64}), 0.5)
+    assert (whole.client.concurrency and whole.client.concurrency.limit) == (8 if expected else None)
 
 
 def simulate_overload(limit: ConcurrencyLimit, clock: Clock, *, episodes: int = 120, threads: int = 32,

@@ -505,10 +505,12 @@ def estimator_for(settings: EstimatorSettings, run: RunSettings, share: float, *
 
     Module-level and fed settings (which pickle), so a Ray worker builds its own.
     """
-    from gvl.concurrency import ConcurrencyLimit
+    from gvl.concurrency import FIRST_BURST, ConcurrencyLimit
     from gvl.ratelimit import RateLimiter
 
     # Always a limiter, even unlimited: it is what turns one thread's 429 into everyone's slow-down.
     limiter = RateLimiter(run.rpm * share if run.rpm else None, run.tpm * share if run.tpm else None)
-    adaptive = None if run.fixed_concurrency else ConcurrencyLimit(max(1, round(run.concurrency * share)))
+    # the first burst is the run's, shared like the ceiling: two Ray actors send 8 each, not 16
+    adaptive = None if run.fixed_concurrency else ConcurrencyLimit(max(1, round(run.concurrency * share)),
+                                                                   initial=max(1, round(FIRST_BURST * share)))
     return settings.build(limiter, adaptive, sending=sending)

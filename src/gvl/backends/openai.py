@@ -112,7 +112,7 @@ class OpenAIBackend(SettingsBackend):
         # first walks the request through the SDK's type-driven transform (key aliases, dates),
         # which leaves these plain strings as they are and costs ~3 ms of CPU per 8-image
         # request under the GIL, a third of the client's work per answer. Same client,
-        # authentication, timeouts, errors and parsed answer; the tests compare the bytes sent.
+        # authentication, timeouts, errors and parsed answer; a test compares what a server gets.
         path, answer_type = _ROUTES[self.api]
         try:
             response = self._client.post(path, body=self.request(prompt), cast_to=answer_type, options=_BEARER_AUTH)
