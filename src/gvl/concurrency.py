@@ -91,7 +91,6 @@ class ConcurrencyLimit:
         self.timeout = timeout
         self.in_flight = 0
         self.cuts = 0
-        self._slow_start = True  # until the first cut
         self._latencies: collections.deque[float] = collections.deque(maxlen=window)
         self._answered: collections.deque[float] = collections.deque()  # when each recent answer arrived
         self._first_sent: float | None = None
@@ -168,7 +167,8 @@ class ConcurrencyLimit:
                 if slow:
                     self._cut(started, now)
                 else:
-                    self.limit = min(float(self.max_limit), self.limit + (1.0 if self._slow_start else 1.0 / self.limit))
+                    slow_start = self.cuts == 0  # until the first cut
+                    self.limit = min(float(self.max_limit), self.limit + (1.0 if slow_start else 1.0 / self.limit))
             elif signal in ("overload", "timeout"):
                 self._cut(started, now)
                 if signal == "timeout" and self.timeout is not None:
@@ -179,6 +179,5 @@ class ConcurrencyLimit:
         if started <= self._last_cut:
             return  # sent under the old limit: the same congestion, already answered
         self.limit = max(float(self.min_limit), self.limit * self.decrease)
-        self._slow_start = False
         self._last_cut = now
         self.cuts += 1

@@ -3,8 +3,8 @@
 Preparing an episode for a VLM (decoding 30 video frames, resizing, JPEG encoding) is CPU
 work, and threads share one interpreter: about a quarter of it holds the GIL
 (`benchmarks/lerobot_throughput.py`), so threads stop scaling past a few cores (on two,
-they kept the pipe at the CPU floor and processes were slower; `gvl.scoring.process_preparer`
-picks). A `ProcessPreparer` keeps one process per core, each with the dataset opened and an
+threads and processes were about even, each ahead in some runs;
+`gvl.scoring.process_preparer` picks). A `ProcessPreparer` keeps one process per core, each with the dataset opened and an
 estimator built once (from `open_args` and settings, which pickle: no frames or clients
 travel), and hands back prepared episodes: their JPEG bytes and the episode's identity.
 It is called from the pipe's preparing threads (`gvl.runs.local`), which wait on it

@@ -103,13 +103,18 @@ class ScoreTarget:
         return self.path
 
 
-def lerobot_scores_available() -> bool:
-    """LeRobot >= 0.7 (the `lerobot.scores` API) importable here."""
+def lerobot_version() -> tuple[int, int] | None:
+    """(major, minor) of the LeRobot installed here; None if none is (or its version is unreadable)."""
     try:
         major, minor = (int(p) for p in importlib.metadata.version("lerobot").split(".")[:2])
     except (importlib.metadata.PackageNotFoundError, ValueError):
-        return False
-    if (major, minor) < (0, 7):
+        return None
+    return major, minor
+
+
+def lerobot_scores_available() -> bool:
+    """LeRobot >= 0.7 (the `lerobot.scores` API) importable here."""
+    if (lerobot_version() or (0, 0)) < (0, 7):
         return False
     try:
         from lerobot.datasets import add_scores  # noqa: F401  (needs LeRobot's dataset extra)

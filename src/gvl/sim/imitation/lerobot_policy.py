@@ -17,7 +17,7 @@ says what to install.
 """
 from __future__ import annotations
 
-import importlib.metadata
+import importlib
 import math
 from pathlib import Path
 from typing import Any, Sequence
@@ -48,14 +48,13 @@ def require_lerobot(kind: str) -> None:
     """Refuse, naming what to install, unless LeRobot >= 0.7 (and for Diffusion, diffusers) imports here."""
     if kind not in LEROBOT_POLICIES:
         raise InputError(f"unknown LeRobot policy {kind!r}; known: {', '.join(LEROBOT_POLICIES)}")
-    try:
-        version = importlib.metadata.version("lerobot")
-        major, minor = (int(p) for p in version.split(".")[:2])
-    except (importlib.metadata.PackageNotFoundError, ValueError):
-        version, major, minor = "none", 0, 0
-    if (major, minor) < (0, 7):
+    from gvl.runs.score_target import lerobot_version
+
+    version = lerobot_version()
+    if (version or (0, 0)) < (0, 7):
+        installed = "none" if version is None else "{}.{}".format(*version)
         raise InputError(f"--policy {kind} trains LeRobot's own policy and needs LeRobot >= 0.7 "
-                         f"(installed: {version}): {INSTALL}")
+                         f"(installed: {installed}): {INSTALL}")
     needed = ["lerobot.policies.factory", "lerobot.datasets"] + (["diffusers"] if kind == "diffusion" else [])
     for module in needed:
         try:
